@@ -1,0 +1,95 @@
+<!--
+  Robotiq 2F-85 adaptive parallel gripper, simplified, written for ncd-bench from its published
+  specifications: 0-85 mm stroke, 20-235 N grip force, 20-150 mm/s closing speed, 0.925 kg,
+  finger pads 22 mm wide. Every dimension below is a constant in ncd_bench/gripper.py (the single
+  source of truth); tests/test_robot.py checks this file against them.
+
+  Simplification (said plainly): the real 2F-85 closes its fingertips through a four-bar linkage;
+  here each finger is a prismatic joint, so the pads stay parallel and move straight along the
+  closing axis. The two fingers are tied by an equality constraint, like the real gripper's single
+  actuator drives both symmetrically.
+
+  Frame (GraspNet convention): origin at the tool flange, x = approach (out of the palm),
+  y = closing axis (the left finger opens towards -y, the right one towards +y), z = x cross y.
+  The site "tcp" is midway between the fingertips.
+
+  Actuation: one position actuator on the tendon "width" (the gap between the pads, in metres).
+  Its force limit is the grip force: when a commanded width is smaller than the object, the servo
+  saturates and squeezes with exactly that force. ncd_bench.robot sets the force from the config.
+-->
+<mujoco model="robotiq_2f85">
+  <compiler angle="radian" autolimits="true"/>
+
+  <default>
+    <default class="2f85">
+      <geom contype="4" conaffinity="3"/>
+      <!-- Half the stroke each; armature stands for the reflected drive inertia. -->
+      <joint type="slide" range="0 0.0425" armature="0.05" damping="10"/>
+      <default class="2f85/visual">
+        <geom type="box" contype="0" conaffinity="0" group="2" density="0" rgba="0.15 0.15 0.15 1"/>
+      </default>
+      <default class="2f85/collision">
+        <geom type="box" group="3" density="0" rgba="0.3 0.8 0.3 0.4"/>
+        <!-- Silicone pads: high friction, condim 4 adds torsional friction so a held object does not
+             spin about the pad normal; a stiffer solref keeps the squeeze from sinking in. -->
+        <default class="2f85/pad">
+          <geom condim="4" friction="1.2 0.02 0.0001" solref="0.004 1" solimp="0.95 0.99 0.001"
+                priority="1" rgba="0.45 0.45 0.45 1"/>
+        </default>
+      </default>
+    </default>
+  </default>
+
+  <tendon>
+    <!-- The gap between the pads: each joint is one finger's opening from the centre. -->
+    <fixed name="width">
+      <joint joint="left_finger_joint" coef="1"/>
+      <joint joint="right_finger_joint" coef="1"/>
+    </fixed>
+  </tendon>
+
+  <worldbody>
+    <body name="gripper_base" childclass="2f85">
+      <inertial pos="0.06 0 0" mass="0.825" diaginertia="0.0015 0.0012 0.0015"/>
+      <!-- Coupling (radius 37.5 mm) and housing: x from the flange to the palm face at 0.110 m. -->
+      <geom name="coupling_visual" class="2f85/visual" type="cylinder" fromto="0 0 0 0.015 0 0"
+            size="0.0375"/>
+      <geom name="housing_visual" class="2f85/visual" pos="0.0625 0 0" size="0.0475 0.055 0.0375"/>
+      <geom name="coupling_collision" class="2f85/collision" type="cylinder" fromto="0 0 0 0.015 0 0"
+            size="0.0375"/>
+      <geom name="housing_collision" class="2f85/collision" pos="0.0625 0 0" size="0.0475 0.055 0.0375"/>
+      <site name="tcp" pos="0.160 0 0" size="0.004" rgba="1 0 0 1" group="4"/>
+
+      <!-- Fingers: 50 mm long beyond the palm face, 10 mm thick (7 mm body + 3 mm pad), 22 mm wide.
+           At joint position 0 the pads meet at y = 0; the pad's inner face is at y = -+q. -->
+      <body name="left_finger" pos="0.110 0 0">
+        <inertial pos="0.025 -0.005 0" mass="0.05" diaginertia="1.2e-5 1.2e-5 1.2e-5"/>
+        <joint name="left_finger_joint" axis="0 -1 0"/>
+        <geom name="left_finger_visual" class="2f85/visual" pos="0.025 -0.0065 0" size="0.025 0.0035 0.011"/>
+        <geom name="left_finger_collision" class="2f85/collision" pos="0.025 -0.0065 0"
+              size="0.025 0.0035 0.011"/>
+        <geom name="left_pad" class="2f85/pad" pos="0.0325 -0.0015 0" size="0.0175 0.0015 0.011"/>
+      </body>
+      <body name="right_finger" pos="0.110 0 0">
+        <inertial pos="0.025 0.005 0" mass="0.05" diaginertia="1.2e-5 1.2e-5 1.2e-5"/>
+        <joint name="right_finger_joint" axis="0 1 0"/>
+        <geom name="right_finger_visual" class="2f85/visual" pos="0.025 0.0065 0" size="0.025 0.0035 0.011"/>
+        <geom name="right_finger_collision" class="2f85/collision" pos="0.025 0.0065 0"
+              size="0.025 0.0035 0.011"/>
+        <geom name="right_pad" class="2f85/pad" pos="0.0325 0.0015 0" size="0.0175 0.0015 0.011"/>
+      </body>
+    </body>
+  </worldbody>
+
+  <equality>
+    <!-- Symmetric fingers: right opening = left opening. -->
+    <joint name="finger_symmetry" joint1="right_finger_joint" joint2="left_finger_joint"
+           polycoef="0 1 0 0 0" solref="0.005 1"/>
+  </equality>
+
+  <actuator>
+    <!-- kp in N/m of gap error; forcerange (the grip force) is set by ncd_bench.robot. -->
+    <position name="fingers" tendon="width" kp="10000" dampratio="1" ctrlrange="0 0.085"
+              forcerange="-60 60"/>
+  </actuator>
+</mujoco>

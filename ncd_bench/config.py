@@ -1,0 +1,287 @@
+"""Typed task configs loaded from YAML with strict keys.
+
+A task file (``tasks/*.yaml``) maps onto :class:`TaskConfig`. Every section is a frozen dataclass;
+unknown keys, wrong types and bad values raise :class:`~ncd_bench.exceptions.ConfigError` with the
+dotted path of the offending key and the valid choices, e.g.::
+
+    ConfigError: tasks/pile.yaml: placement.mdoe: unknown key; valid keys: mode, region, ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
+
+import yaml
+
+from ncd_bench.exceptions import ConfigError
+from ncd_bench.gripper import CLOSING_SPEED_RANGE, GRIP_FORCE_RANGE
+
+#: Where the shipped task configs live.
+TASKS_DIR = Path(__file__).resolve().parents[1] / "tasks"
+
+
+@dataclass(frozen=True)
+class ObjectsConfig:
+    """Which objects populate a scene.
+
+    Attributes:
+        set: Object set name. ``auto`` means ``ycb`` when it has been imported, else the built-in
+            ``procedural`` set (reports say which was used).
+        names: Objects to draw from; ``None`` means every object of the set.
+        count: Objects per scene (the paper's protocol uses 5).
+    """
+
+    set: str = "auto"
+    names: tuple[str, ...] | None = None
+    count: int = 5
+
+    def __post_init__(self) -> None:
+        _check(self.count >= 1, "objects.count", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """How objects are placed on the table.
+
+    Attributes:
+        mode: ``pile`` drops objects with random orientations into the region (VGN's pile);
+            ``packed`` stands them upright at non-overlapping positions.
+        region: ``[[xmin, ymin], [xmax, ymax]]`` on the table top [m], world frame.
+        drop_height: Height of the lowest point of a dropped object above the pile [m].
+        settle_speed: Objects count as settled when every linear speed is below this [m/s]
+            (angular speeds below ``10 x`` this in rad/s).
+        max_settle_time: Simulated seconds to wait for settling before resampling.
+        max_attempts: Scene resamples before giving up.
+    """
+
+    mode: Literal["pile", "packed"] = "pile"
+    region: tuple[tuple[float, float], tuple[float, float]] = ((-0.12, -0.12), (0.12, 0.12))
+    drop_height: float = 0.03
+    settle_speed: float = 0.005
+    max_settle_time: float = 4.0
+    max_attempts: int = 10
+
+    def __post_init__(self) -> None:
+        (x0, y0), (x1, y1) = self.region
+        _check(x0 < x1 and y0 < y1, "placement.region", "needs [[xmin, ymin], [xmax, ymax]]")
+        _check(self.settle_speed > 0, "placement.settle_speed", "must be > 0")
+        _check(self.max_settle_time > 0, "placement.max_settle_time", "must be > 0")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The UR10 + 2F-85 and where it stands.
+
+    Attributes:
+        base_pos: Robot base position in the world [m] (the table top is z = 0).
+        base_yaw: Rotation of the base about world z [rad].
+        grip_force: 2F-85 grip force [N], within the published 20-235 N.
+        closing_speed: Closing speed of the gap between the pads [m/s], within 20-150 mm/s.
+        gripper: ``ncd`` (this project's 2F-85) or ``menagerie`` (MuJoCo Menagerie's robotiq_2f85,
+            loaded from ``$MENAGERIE_ROOT``) for cross-checks.
+    """
+
+    base_pos: tuple[float, float, float] = (-0.75, 0.0, 0.0)
+    base_yaw: float = 0.0
+    grip_force: float = 60.0
+    closing_speed: float = 0.1
+    gripper: Literal["ncd", "menagerie"] = "ncd"
+
+    def __post_init__(self) -> None:
+        lo, hi = GRIP_FORCE_RANGE
+        _check(lo <= self.grip_force <= hi, "robot.grip_force", f"must be within {lo}-{hi} N")
+        lo, hi = CLOSING_SPEED_RANGE
+        _check(lo <= self.closing_speed <= hi, "robot.closing_speed", f"must be within {lo}-{hi} m/s")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The wrist depth camera and the views it captures.
+
+    Attributes:
+        intrinsics: Name of an intrinsics preset (``d435i``).
+        noise: Apply the D435i-like depth noise model.
+        views: Number of viewpoints on a ring above the workspace (the arm moves the wrist camera
+            to each, as in the paper's KinectFusion capture).
+        view_radius: Horizontal distance of the ring from the workspace centre [m].
+        view_height: Height of the camera above the table [m].
+        target: The point every view looks at [m].
+        fusion: ``tsdf`` (KinectFusion-style volume) or ``points`` (back-projection + voxel grid).
+        voxel_size: Voxel size of fusion and of the output cloud [m].
+        workspace: ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` crop of the fused cloud [m].
+    """
+
+    intrinsics: str = "d435i"
+    noise: bool = True
+    views: int = 4
+    view_radius: float = 0.25
+    view_height: float = 0.55
+    target: tuple[float, float, float] = (0.0, 0.0, 0.02)
+    fusion: Literal["tsdf", "points"] = "tsdf"
+    voxel_size: float = 0.003
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+        (-0.2, -0.2, -0.005),
+        (0.2, 0.2, 0.25),
+    )
+
+    def __post_init__(self) -> None:
+        _check(self.views >= 1, "camera.views", "must be >= 1")
+        _check(self.voxel_size > 0, "camera.voxel_size", "must be > 0")
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """How many scenes and attempts a benchmark run makes.
+
+    Attributes:
+        scenes: Number of scenes (the paper: 20).
+        attempts_per_scene: Grasp attempts per scene (the paper: 5).
+        max_consecutive_failures: Stop a scene after this many failures in a row (VGN's rounds);
+            ``0`` disables the rule.
+        stop_when_clear: End a scene early when the table is clear.
+        seed: Base seed; scene ``i`` uses ``seed + i``.
+    """
+
+    scenes: int = 20
+    attempts_per_scene: int = 5
+    max_consecutive_failures: int = 0
+    stop_when_clear: bool = True
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """A whole task: scene generation, robot, camera and benchmark protocol."""
+
+    name: str = "task"
+    description: str = ""
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (lists instead of tuples), e.g. for reports."""
+        return _plain(dataclasses.asdict(self))
+
+    def replace(self, **changes: Any) -> TaskConfig:
+        """A copy with whole sections or top-level fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+
+def load_task(path_or_name: str | Path) -> TaskConfig:
+    """Load a task config from a YAML file path or a shipped task name (``pile``, ``smoke``, ...).
+
+    Raises:
+        ConfigError: the file is missing, is not valid YAML, or has unknown keys or bad values.
+    """
+    path = Path(path_or_name)
+    if not path.suffix and not path.exists():
+        path = TASKS_DIR / f"{path_or_name}.yaml"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
+        raise ConfigError(
+            f"task '{path_or_name}' not found: no file {path}; shipped tasks: {', '.join(shipped)}"
+        )
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if raw is None:
+        raw = {}
+    try:
+        task = from_dict(TaskConfig, raw)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    if "name" not in raw:
+        task = task.replace(name=path.stem)
+    return task
+
+
+T = TypeVar("T")
+
+
+def from_dict(cls: type[T], data: Any, path: str = "") -> T:
+    """Build dataclass ``cls`` from plain data, rejecting unknown keys and wrong types."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or 'config'}: expected a mapping, got {type(data).__name__}")
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        where = f"{path}.{key}" if path else str(key)
+        if key not in names:
+            raise ConfigError(f"{where}: unknown key; valid keys: {', '.join(names)}")
+        kwargs[key] = _convert(hints[key], value, where)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _convert(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    args = get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _convert(arg, value, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0])
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(map(str, args))}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, where)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _check(ok: bool, where: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(f"{where}: {message}")
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj

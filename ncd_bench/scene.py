@@ -1,0 +1,374 @@
+"""Clutter scenes: objects dropped (``pile``) or stood upright (``packed``) on the table.
+
+A scene is built once per seed with :class:`mujoco.MjSpec`: ``scene.xml`` (table, lights), the
+robot (:func:`ncd_bench.robot.attach_robot`), the wrist camera, and one free body per object whose
+collision geometry is the object's CoACD hulls and whose visual geometry (what the camera sees) is
+the full mesh. Objects are then simulated until they are at rest. The same task and seed always give
+the same scene: the only randomness is one ``np.random.Generator`` seeded from the seed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import trimesh
+
+from ncd_bench import assets as asset_lib
+from ncd_bench.camera import CameraIntrinsics, apply_intrinsics, intrinsics_preset
+from ncd_bench.config import TaskConfig
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_robot, check_state
+from ncd_bench.gripper import MAX_WIDTH
+
+#: Table top extent in the world frame [m] (scene.xml: a 0.8 x 1.0 m box centred at the origin).
+TABLE_HALF_EXTENTS = (0.4, 0.5)
+#: An object whose centre falls below this height has left the table [m].
+OFF_TABLE_Z = -0.02
+#: Object contact parameters: bits (objects = 2, collide with static 1, objects 2, robot 4),
+#: friction (household objects on wood/plastic), condim 4 for torsional friction.
+OBJECT_CONTYPE = 2
+OBJECT_CONAFFINITY = 7
+OBJECT_FRICTION = (0.8, 0.01, 0.0001)
+#: A parked object is moved here when it is removed from the table (e.g. after a successful grasp).
+PARKING_Z = -5.0
+
+
+class SceneGenerationError(NcdBenchError):
+    """No valid scene could be sampled (objects kept leaving the table or never settled)."""
+
+
+@dataclass(frozen=True)
+class PlacedObject:
+    """One object in a scene.
+
+    Attributes:
+        name: Object name in its set (e.g. ``025_mug``).
+        object_set: The set it comes from.
+        body: Body name in the MuJoCo model.
+        mass: Mass [kg].
+        pos: Centre-of-mass position in the world after settling [m].
+        quat: Orientation (w, x, y, z) after settling.
+    """
+
+    name: str
+    object_set: str
+    body: str
+    mass: float
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "set": self.object_set,
+            "body": self.body,
+            "mass": self.mass,
+            "pos": list(self.pos),
+            "quat_wxyz": list(self.quat),
+        }
+
+
+@dataclass
+class Scene:
+    """A settled clutter scene: the compiled model, its state, the robot and the objects.
+
+    The ``data`` is live: executing grasps changes it. ``objects`` is the state at generation time;
+    :meth:`object_poses` reads the current one.
+    """
+
+    task: TaskConfig
+    seed: int
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    robot: Robot
+    intrinsics: CameraIntrinsics
+    assets: list[asset_lib.ObjectAsset]
+    objects: list[PlacedObject]
+    object_body_ids: list[int]
+    settle_time: float = 0.0
+    resamples: int = 0
+    removed: set[str] = field(default_factory=set)
+
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """Current 4x4 world pose of each object still on the table, by body name."""
+        poses = {}
+        for obj, bid in zip(self.objects, self.object_body_ids):
+            if obj.body in self.removed:
+                continue
+            T = np.eye(4)
+            T[:3, :3] = self.data.xmat[bid].reshape(3, 3)
+            T[:3, 3] = self.data.xpos[bid]
+            poses[obj.body] = T
+        return poses
+
+    def remove_object(self, body: str) -> None:
+        """Take an object off the table (parked far below it), e.g. after a successful grasp."""
+        bid = self.model.body(body).id
+        adr = self.model.jnt_qposadr[self.model.body_jntadr[bid]]
+        dof = self.model.jnt_dofadr[self.model.body_jntadr[bid]]
+        index = self.object_body_ids.index(bid)
+        self.data.qpos[adr : adr + 7] = [index, 0.0, PARKING_Z, 1, 0, 0, 0]
+        self.data.qvel[dof : dof + 6] = 0.0
+        self.removed.add(body)
+        mujoco.mj_forward(self.model, self.data)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The content of ``scene.json``."""
+        return {
+            "task": self.task.name,
+            "seed": self.seed,
+            "object_set": self.assets[0].object_set if self.assets else None,
+            "settle_time_s": self.settle_time,
+            "resamples": self.resamples,
+            "objects": [o.to_dict() for o in self.objects],
+            "robot_base": list(self.task.robot.base_pos),
+        }
+
+    def save_json(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+
+    def mesh_in_world(self, body: str) -> trimesh.Trimesh:
+        """The object's full (visual) mesh at its current pose, for ground-truth geometry."""
+        index = [o.body for o in self.objects].index(body)
+        mesh = trimesh.load(self.assets[index].visual_mesh, force="mesh")
+        return mesh.apply_transform(self.object_poses()[body])
+
+
+def resolve_object_set(task: TaskConfig) -> str:
+    """The object set a task uses: ``auto`` means YCB when imported, else procedural."""
+    name = task.objects.set
+    if name != "auto":
+        return name
+    return "ycb" if "ycb" in asset_lib.available_object_sets() else "procedural"
+
+
+def load_task_assets(task: TaskConfig, progress: bool = False) -> list[asset_lib.ObjectAsset]:
+    """All the objects a task may draw from, processed and cached."""
+    names = list(task.objects.names) if task.objects.names is not None else None
+    return asset_lib.load_object_set(resolve_object_set(task), names=names, progress=progress)
+
+
+def build_model(
+    task: TaskConfig, objects: Sequence[asset_lib.ObjectAsset]
+) -> tuple[mujoco.MjModel, CameraIntrinsics]:
+    """Compile the world (table, robot, wrist camera) with one free body per object."""
+    spec = mujoco.MjSpec.from_file(str(SCENE_XML))
+    attach_robot(spec, task.robot)
+    intrinsics = intrinsics_preset(task.camera.intrinsics)
+    apply_intrinsics(add_wrist_camera(spec), intrinsics)
+    for i, asset in enumerate(objects):
+        _add_object(spec, i, asset)
+    return spec.compile(), intrinsics
+
+
+def _add_object(spec: mujoco.MjSpec, index: int, asset: asset_lib.ObjectAsset) -> None:
+    body = spec.worldbody.add_body(name=f"object_{index}", pos=[index, 0.0, PARKING_Z])
+    body.add_freejoint(name=f"object_{index}_joint")
+    # Explicit inertial from the asset pipeline (uniform density on the watertight mesh), so the
+    # approximate hulls do not change the mass properties.
+    body.explicitinertial = True
+    body.mass = asset.mass
+    inertia = np.asarray(asset.inertia)
+    body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    body.ipos = [0.0, 0.0, 0.0]
+    for k, hull in enumerate(asset.hulls):
+        mesh_name = f"object_{index}_hull_{k}"
+        spec.add_mesh(name=mesh_name, file=str(hull))
+        body.add_geom(
+            name=f"object_{index}_collision_{k}",
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=mesh_name,
+            contype=OBJECT_CONTYPE,
+            conaffinity=OBJECT_CONAFFINITY,
+            condim=4,
+            friction=list(OBJECT_FRICTION),
+            group=3,
+            density=0.0,
+            rgba=[0.9, 0.4, 0.1, 0.4],
+        )
+    visual_name = f"object_{index}_visual"
+    spec.add_mesh(name=visual_name, file=str(asset.visual_mesh))
+    color = _object_color(asset.name)
+    body.add_geom(
+        name=visual_name,
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=visual_name,
+        contype=0,
+        conaffinity=0,
+        group=2,
+        density=0.0,
+        rgba=[*color, 1.0],
+    )
+
+
+def _object_color(name: str) -> tuple[float, float, float]:
+    """A stable colour per object name (for RGB images only)."""
+    h = sum(ord(c) * (i + 1) for i, c in enumerate(name)) % 360
+    import colorsys
+
+    return colorsys.hsv_to_rgb(h / 360.0, 0.65, 0.85)
+
+
+def generate_scene(
+    task: TaskConfig,
+    seed: int,
+    pool: Sequence[asset_lib.ObjectAsset] | None = None,
+) -> Scene:
+    """Sample, build and settle one scene.
+
+    Args:
+        task: The task config (objects, placement, robot, camera).
+        seed: Scene seed; the same task and seed give the same scene.
+        pool: Objects to draw from (default: :func:`load_task_assets`).
+
+    Raises:
+        SceneGenerationError: no valid scene after ``placement.max_attempts`` resamples.
+    """
+    pool = list(pool) if pool is not None else load_task_assets(task)
+    count = task.objects.count
+    if count > len(pool):
+        raise NcdBenchError(
+            f"objects.count = {count} but the object set has only {len(pool)} objects"
+        )
+    rng = np.random.default_rng(seed)
+    placement = task.placement
+    for attempt in range(placement.max_attempts):
+        chosen_idx = rng.choice(len(pool), size=count, replace=False)
+        chosen = [pool[i] for i in sorted(chosen_idx)]
+        model, intrinsics = build_model(task, chosen)
+        data = mujoco.MjData(model)
+        robot = Robot.from_model(model)
+        robot.set_configuration(data, HOME_Q, width=MAX_WIDTH)
+        body_ids = [model.body(f"object_{i}").id for i in range(count)]
+        _place_objects(model, data, chosen, body_ids, task, rng)
+        settled_at = _settle(model, data, body_ids, task)
+        if settled_at is None or not _all_on_table(data, body_ids, placement.region):
+            continue
+        objects = [
+            PlacedObject(
+                name=a.name,
+                object_set=a.object_set,
+                body=f"object_{i}",
+                mass=a.mass,
+                pos=tuple(float(v) for v in data.xpos[b]),
+                quat=tuple(float(v) for v in data.xquat[b]),
+            )
+            for i, (a, b) in enumerate(zip(chosen, body_ids))
+        ]
+        return Scene(
+            task=task,
+            seed=seed,
+            model=model,
+            data=data,
+            robot=robot,
+            intrinsics=intrinsics,
+            assets=chosen,
+            objects=objects,
+            object_body_ids=body_ids,
+            settle_time=settled_at,
+            resamples=attempt,
+        )
+    raise SceneGenerationError(
+        f"task '{task.name}', seed {seed}: no valid scene in {placement.max_attempts} attempts "
+        "(objects left the table or did not settle); widen placement.region or raise max_settle_time"
+    )
+
+
+def _random_quat(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly distributed random rotation (w, x, y, z)."""
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def _hull_vertices(asset: asset_lib.ObjectAsset) -> np.ndarray:
+    return np.concatenate([trimesh.load(h, force="mesh").vertices for h in asset.hulls])
+
+
+def _rotate(quat: np.ndarray, points: np.ndarray) -> np.ndarray:
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, quat)
+    return points @ R.reshape(3, 3).T
+
+
+def _place_objects(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    objects: Sequence[asset_lib.ObjectAsset],
+    body_ids: Sequence[int],
+    task: TaskConfig,
+    rng: np.random.Generator,
+) -> None:
+    placement = task.placement
+    (x0, y0), (x1, y1) = placement.region
+    stack_z = placement.drop_height
+    placed_xy: list[tuple[np.ndarray, float]] = []
+    for asset, bid in zip(objects, body_ids):
+        verts = _hull_vertices(asset)
+        if placement.mode == "pile":
+            quat = _random_quat(rng)
+            v = _rotate(quat, verts)
+            xy = rng.uniform([x0, y0], [x1, y1])
+            # Stack the drops vertically so no two objects start interpenetrating.
+            z = stack_z - v[:, 2].min()
+            stack_z = z + v[:, 2].max() + 0.01
+        else:  # packed: upright, random yaw, non-overlapping footprints
+            yaw = rng.uniform(-math.pi, math.pi)
+            quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            v = _rotate(quat, verts)
+            radius = float(np.max(np.linalg.norm(v[:, :2], axis=1)))
+            for _ in range(200):
+                xy = rng.uniform([x0, y0], [x1, y1])
+                if all(np.linalg.norm(xy - c) > radius + r + 0.005 for c, r in placed_xy):
+                    break
+            placed_xy.append((xy, radius))
+            z = 0.001 - v[:, 2].min()
+        adr = model.jnt_qposadr[model.body_jntadr[bid]]
+        data.qpos[adr : adr + 3] = [xy[0], xy[1], z]
+        data.qpos[adr + 3 : adr + 7] = quat
+    mujoco.mj_forward(model, data)
+
+
+def _settle(
+    model: mujoco.MjModel, data: mujoco.MjData, body_ids: Sequence[int], task: TaskConfig
+) -> float | None:
+    """Step until every object is at rest; returns the simulated time it took, None on timeout."""
+    placement = task.placement
+    dofs = np.concatenate(
+        [model.jnt_dofadr[model.body_jntadr[b]] + np.arange(6) for b in body_ids]
+    ).reshape(-1, 6)
+    t0 = data.time
+    calm_steps = 0
+    need_calm = max(int(0.05 / model.opt.timestep), 1)
+    check_every = 5
+    while data.time - t0 < placement.max_settle_time:
+        for _ in range(check_every):
+            mujoco.mj_step(model, data)
+        check_state(data)
+        v = data.qvel[dofs]
+        lin = np.linalg.norm(v[:, :3], axis=1).max()
+        ang = np.linalg.norm(v[:, 3:], axis=1).max()
+        if lin < placement.settle_speed and ang < 10 * placement.settle_speed:
+            calm_steps += check_every
+            if calm_steps >= need_calm:
+                return float(data.time - t0)
+        else:
+            calm_steps = 0
+    return None
+
+
+def _all_on_table(
+    data: mujoco.MjData, body_ids: Sequence[int], region: tuple[tuple[float, float], ...]
+) -> bool:
+    hx, hy = TABLE_HALF_EXTENTS
+    for b in body_ids:
+        x, y, z = data.xpos[b]
+        if z < OFF_TABLE_Z or abs(x) > hx or abs(y) > hy:
+            return False
+    return True

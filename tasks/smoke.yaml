@@ -1,0 +1,16 @@
+# Tiny task for CI: 2 scenes of 3 procedural objects, 2 views, noise off.
+name: smoke
+description: "CI smoke test: 2 scenes x 3 procedural objects"
+objects:
+  set: procedural
+  count: 3
+placement:
+  mode: pile
+  region: [[-0.08, -0.08], [0.08, 0.08]]
+camera:
+  views: 2
+  noise: false
+protocol:
+  scenes: 2
+  attempts_per_scene: 2
+  seed: 7

@@ -1,0 +1,62 @@
+"""Shared test set-up: headless GL, a temporary asset cache, and small hand-built worlds."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from ncd_bench import robot as robot_lib  # noqa: E402
+from ncd_bench.config import RobotConfig  # noqa: E402
+from ncd_bench.gripper import MAX_WIDTH  # noqa: E402
+
+#: The third-party assets beside the repository (present in CI and on developer machines).
+SHARED_ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
+
+
+@pytest.fixture(scope="session")
+def shared_assets() -> Path:
+    return SHARED_ASSETS
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _session_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Keep the asset cache of a test run out of the user's home (CI sets NCD_BENCH_CACHE)."""
+    if "NCD_BENCH_CACHE" not in os.environ:
+        os.environ["NCD_BENCH_CACHE"] = str(tmp_path_factory.mktemp("ncd-cache"))
+
+
+def box_world(
+    half: float = 0.025, mass: float = 0.2, pos: tuple[float, float, float] | None = None,
+    cfg: RobotConfig | None = None,
+) -> tuple[mujoco.MjModel, mujoco.MjData, robot_lib.Robot]:
+    """The robot over the table with one free box resting on the table top."""
+    spec = mujoco.MjSpec.from_file(str(robot_lib.SCENE_XML))
+    robot_lib.attach_robot(spec, cfg or RobotConfig())
+    body = spec.worldbody.add_body(name="box", pos=list(pos or (0.0, 0.0, half)))
+    body.add_freejoint()
+    body.add_geom(
+        name="box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[half] * 3, mass=mass,
+        contype=2, conaffinity=7, condim=4, friction=[0.8, 0.01, 0.0001],
+    )
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    robot = robot_lib.Robot.from_model(model)
+    robot.set_configuration(data, robot_lib.HOME_Q, width=MAX_WIDTH)
+    return model, data, robot
+
+
+def top_down_pose(position: np.ndarray, yaw: float = 0.0) -> np.ndarray:
+    """T_world_tcp with the approach straight down and the closing axis at ``yaw`` in the table plane."""
+    approach = np.array([0.0, 0.0, -1.0])
+    closing = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([approach, closing, np.cross(approach, closing)])
+    T[:3, 3] = position
+    return T

@@ -1,0 +1,142 @@
+"""The UR10 + 2F-85 model: compiles cleanly, matches the published kinematics and the gripper
+constants, tracks trajectories, and holds a box through a 20 cm lift."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from conftest import box_world, top_down_pose
+
+from ncd_bench import gripper, kinematics
+from ncd_bench import robot as robot_lib
+from ncd_bench.config import RobotConfig
+from ncd_bench.exceptions import UnreachableError
+
+
+@pytest.mark.parametrize("path", [robot_lib.ARM_XML, robot_lib.GRIPPER_XML, robot_lib.SCENE_XML])
+def test_model_files_compile_and_run_without_warnings(path) -> None:
+    model = mujoco.MjModel.from_xml_path(str(path))
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data, int(1.0 / model.opt.timestep))
+    assert all(w.number == 0 for w in data.warning), [w.number for w in data.warning]
+
+
+def test_world_runs_one_second_without_warnings() -> None:
+    model, data, robot = box_world()
+    robot.command_arm(data, robot_lib.HOME_Q)
+    mujoco.mj_step(model, data, int(1.0 / model.opt.timestep))
+    assert all(w.number == 0 for w in data.warning)
+    np.testing.assert_allclose(robot.arm_q(data), robot_lib.HOME_Q, atol=1e-3)
+
+
+def test_mujoco_forward_kinematics_equals_dh() -> None:
+    model, data, robot = box_world()
+    rng = np.random.default_rng(0)
+    T_base_world = np.linalg.inv(robot.T_world_base(data))
+    for _ in range(20):
+        q = rng.uniform(-np.pi, np.pi, size=6)
+        robot.set_configuration(data, q)
+        T_base_flange = T_base_world @ robot.T_world_flange(data)
+        np.testing.assert_allclose(T_base_flange, kinematics.forward_kinematics(q), atol=1e-9)
+
+
+def test_model_masses_and_limits_match_published_facts() -> None:
+    model = mujoco.MjModel.from_xml_path(str(robot_lib.ARM_XML))
+    masses = kinematics.UR10_LINK_MASSES
+    for link in ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3"):
+        assert model.body(f"{link}_link").mass[0] == pytest.approx(masses[link])
+    for i, name in enumerate(kinematics.UR10_JOINT_NAMES):
+        jnt = model.joint(f"{name}_joint")
+        np.testing.assert_allclose(
+            jnt.range, [kinematics.UR10_LIMITS.lower[i], kinematics.UR10_LIMITS.upper[i]], atol=1e-5
+        )
+        act = model.actuator(name)
+        assert act.forcerange[1] == pytest.approx(kinematics.UR10_LIMITS.effort[i])
+
+
+def test_gripper_geometry_matches_constants() -> None:
+    model, data, robot = box_world()
+    T_flange_tcp = robot.T_flange_tcp
+    # The tcp sits on the tool axis at the fingertips; the gripper x axis is the flange z axis.
+    np.testing.assert_allclose(T_flange_tcp[:3, 3], [0, 0, gripper.FLANGE_TO_TIP], atol=1e-9)
+    np.testing.assert_allclose(T_flange_tcp[:3, 0], [0, 0, 1], atol=1e-9)
+    pad = model.geom("2f85/left_pad")
+    finger = model.geom("2f85/left_finger_collision")
+    assert 2 * pad.size[2] == pytest.approx(gripper.FINGER_HEIGHT)
+    assert 2 * pad.size[0] == pytest.approx(gripper.PAD_LENGTH)
+    assert 2 * (pad.size[1] + finger.size[1]) == pytest.approx(gripper.FINGER_WIDTH)
+    assert 2 * finger.size[0] == pytest.approx(gripper.FINGER_LENGTH)
+    tendon_range = model.joint("2f85/left_finger_joint").range
+    assert 2 * tendon_range[1] == pytest.approx(gripper.MAX_WIDTH)
+    total = sum(model.body(n).mass[0] for n in ("2f85/gripper_base", "2f85/left_finger", "2f85/right_finger"))
+    assert total == pytest.approx(gripper.GRIPPER_MASS)
+
+
+def test_fingers_open_symmetrically_to_full_stroke() -> None:
+    model, data, robot = box_world(pos=(0.3, 0.3, 0.025))
+    width = robot_lib.open_gripper(robot, data, gripper.MAX_WIDTH)
+    assert width == pytest.approx(gripper.MAX_WIDTH, abs=1e-3)
+    left, right = data.qpos[robot.finger_qpos_adr]
+    assert left == pytest.approx(right, abs=1e-4)
+
+
+def test_cartesian_tracking_within_1mm() -> None:
+    """A straight 30 cm move in 1.5 s (0.2 m/s at peak ~0.4 m/s) stays within 1 mm of the line."""
+    model, data, robot = box_world(pos=(0.3, 0.3, 0.025))
+    start = np.array([0.0, -0.15, 0.3])
+    goal = np.array([0.0, 0.15, 0.3])
+    robot_lib.move_joints(robot, data, robot.ik(data, top_down_pose(start), robot_lib.HOME_Q))
+    q = robot.arm_q(data)
+    path = []
+    for s in np.linspace(0, 1, 60):
+        q = robot.ik(data, top_down_pose(start + s * (goal - start)), q)
+        path.append(q)
+    deviation = []
+
+    def record(d: mujoco.MjData) -> bool:
+        p = robot.T_world_tcp(d)[:3, 3]
+        deviation.append(np.linalg.norm(np.cross(p - start, goal - start)) / np.linalg.norm(goal - start))
+        return False
+
+    robot_lib.follow_joint_path(robot, data, np.array(path), duration=1.5, callback=record)
+    assert max(deviation) < 1e-3
+    assert np.linalg.norm(robot.T_world_tcp(data)[:3, 3] - goal) < 1e-3
+
+
+def test_unreachable_pose_is_reported() -> None:
+    model, data, robot = box_world()
+    with pytest.raises(UnreachableError):
+        robot.ik(data, top_down_pose(np.array([2.0, 0.0, 0.2])))
+
+
+@pytest.mark.parametrize("grip_force", [40.0, 120.0])
+def test_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(grip_force: float) -> None:
+    model, data, robot = box_world(half=0.025, mass=0.3, cfg=RobotConfig(grip_force=grip_force))
+    depth = 0.02
+    tip = np.array([0.0, 0.0, 0.05 - depth])  # fingertips 2 cm below the box top
+    pre = tip + np.array([0.0, 0.0, gripper.PREGRASP_DISTANCE])
+    lift = tip + np.array([0.0, 0.0, 0.20])
+
+    def line(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.ndarray:
+        out = []
+        for s in np.linspace(0, 1, 30):
+            q = robot.ik(data, top_down_pose(a + s * (b - a)), q)
+            out.append(q)
+        return np.array(out)
+
+    robot_lib.move_joints(robot, data, robot.ik(data, top_down_pose(pre), robot_lib.HOME_Q))
+    robot_lib.follow_joint_path(robot, data, line(pre, tip, robot.arm_q(data)), duration=1.0)
+    width = robot_lib.close_gripper(robot, data, speed=0.1)
+    assert width == pytest.approx(0.05, abs=2e-3)
+    # The servo squeezes with the configured grip force.
+    assert abs(data.actuator_force[robot.gripper_actuator]) == pytest.approx(grip_force, rel=0.02)
+
+    box = model.body("box").id
+    z0 = data.xpos[box][2]
+    T_tcp_box0 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
+    robot_lib.follow_joint_path(robot, data, line(tip, lift, robot.arm_q(data)), duration=1.5)
+    robot_lib.step(model, data, int(1.0 / model.opt.timestep))  # hold 1 s
+    T_tcp_box1 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
+    assert data.xpos[box][2] - z0 == pytest.approx(0.20, abs=2e-3)
+    assert np.linalg.norm(T_tcp_box1 - T_tcp_box0) < 1e-3  # less than 1 mm slip in the fingers
