@@ -43,11 +43,12 @@ ARM_ACTUATORS = tuple(f"{ARM_PREFIX}{name}" for name in kinematics.UR10_JOINT_NA
 #: elbow up, well inside the joint limits.
 HOME_Q = np.array([math.pi, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
 
-#: Wrist camera mount (D435i on the gripper coupling), in the flange frame [m]: 80 mm off the
-#: tool axis along flange y, 30 mm out along the tool axis, looking along the tool axis.
+#: Wrist camera mount (D435i on a bracket beside the gripper), in the flange frame [m]: 90 mm off the
+#: tool axis along flange y, 100 mm out along the tool axis (so the gripper housing and the
+#: fingers stay out of its field of view), looking along the tool axis.
 #: MuJoCo cameras look along their -z: xyaxes (1,0,0),(0,-1,0) gives -z_cam = +z_flange.
 WRIST_CAMERA_NAME = f"{ARM_PREFIX}wrist_camera"
-WRIST_CAMERA_POS = (0.0, 0.08, 0.03)
+WRIST_CAMERA_POS = (0.0, 0.09, 0.10)
 WRIST_CAMERA_XYAXES = (1.0, 0.0, 0.0, 0.0, -1.0, 0.0)
 
 #: Fraction of the UR10's published joint velocity limits used by planned motions.
@@ -84,17 +85,10 @@ def attach_robot(scene: mujoco.MjSpec, cfg: RobotConfig) -> None:
 
 def add_wrist_camera(scene: mujoco.MjSpec) -> mujoco.MjsCamera:
     """Add the wrist camera to the flange body and return it (intrinsics are set by the caller)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, T_flange_camera()[:3, :3].flatten())
     flange_body = scene.body(f"{ARM_PREFIX}wrist_3_link")
-    return flange_body.add_camera(
-        name=WRIST_CAMERA_NAME, pos=list(WRIST_CAMERA_POS), alt=_xyaxes(WRIST_CAMERA_XYAXES)
-    )
-
-
-def _xyaxes(xyaxes: tuple[float, ...]) -> mujoco.MjsOrientation:
-    orientation = mujoco.MjsOrientation()
-    orientation.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
-    orientation.xyaxes = list(xyaxes)
-    return orientation
+    return flange_body.add_camera(name=WRIST_CAMERA_NAME, pos=list(WRIST_CAMERA_POS), quat=list(quat))
 
 
 def T_flange_camera() -> np.ndarray:

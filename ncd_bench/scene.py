@@ -36,8 +36,9 @@ OFF_TABLE_Z = -0.02
 OBJECT_CONTYPE = 2
 OBJECT_CONAFFINITY = 7
 OBJECT_FRICTION = (0.8, 0.01, 0.0001)
-#: A parked object is moved here when it is removed from the table (e.g. after a successful grasp).
-PARKING_Z = -5.0
+#: Removed objects (e.g. after a successful grasp) are parked on the floor, away from the table
+#: and the robot: object i at (PARKING_X + PARKING_STEP * i, PARKING_Y), dropped from PARKING_Z.
+PARKING_X, PARKING_Y, PARKING_STEP, PARKING_Z = 1.5, 1.5, 0.3, -0.55
 
 
 class SceneGenerationError(NcdBenchError):
@@ -114,7 +115,7 @@ class Scene:
         adr = self.model.jnt_qposadr[self.model.body_jntadr[bid]]
         dof = self.model.jnt_dofadr[self.model.body_jntadr[bid]]
         index = self.object_body_ids.index(bid)
-        self.data.qpos[adr : adr + 7] = [index, 0.0, PARKING_Z, 1, 0, 0, 0]
+        self.data.qpos[adr : adr + 7] = [*parking_position(index), 1, 0, 0, 0]
         self.data.qvel[dof : dof + 6] = 0.0
         self.removed.add(body)
         mujoco.mj_forward(self.model, self.data)
@@ -139,6 +140,11 @@ class Scene:
         index = [o.body for o in self.objects].index(body)
         mesh = trimesh.load(self.assets[index].visual_mesh, force="mesh")
         return mesh.apply_transform(self.object_poses()[body])
+
+
+def parking_position(index: int) -> tuple[float, float, float]:
+    """Where object ``index`` waits off the table (on the floor, clear of the robot)."""
+    return (PARKING_X + PARKING_STEP * index, PARKING_Y, PARKING_Z)
 
 
 def resolve_object_set(task: TaskConfig) -> str:
@@ -169,7 +175,7 @@ def build_model(
 
 
 def _add_object(spec: mujoco.MjSpec, index: int, asset: asset_lib.ObjectAsset) -> None:
-    body = spec.worldbody.add_body(name=f"object_{index}", pos=[index, 0.0, PARKING_Z])
+    body = spec.worldbody.add_body(name=f"object_{index}", pos=list(parking_position(index)))
     body.add_freejoint(name=f"object_{index}_joint")
     # Explicit inertial from the asset pipeline (uniform density on the watertight mesh), so the
     # approximate hulls do not change the mass properties.

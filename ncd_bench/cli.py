@@ -1,0 +1,219 @@
+"""The ``ncd-bench`` command line.
+
+Every subcommand fails with a one-line ``error: ...`` message and exit status 2 on bad input
+(unknown task key, missing file, bad YAML, unknown object), never with a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from ncd_bench.exceptions import NcdBenchError
+
+log = logging.getLogger("ncd_bench")
+
+
+def _add_task_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("task", help="task YAML path or shipped task name (see `ncd-bench tasks`)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ncd-bench",
+        description="MuJoCo benchmark for collision-aware 6-DoF grasping in clutter (UR10 + 2F-85).",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("tasks", help="list the shipped task configs, or validate and show one")
+    p.add_argument("task", nargs="?", help="a task to validate and print in full")
+
+    assets = sub.add_parser("assets", help="object sets: list, import YCB or any mesh folder, fetch YCB")
+    asub = assets.add_subparsers(dest="assets_command", required=True, metavar="ACTION")
+    asub.add_parser("list", help="every object set and object that is ready")
+    p = asub.add_parser("build-procedural", help="generate and cache the built-in procedural set")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p = asub.add_parser("import-ycb", help="import a folder in the official YCB layout (<id>/google_16k/)")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--ids", nargs="*", default=None, help="object ids (default: all found)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p = asub.add_parser("fetch-ycb", help="download official *_google_16k.tgz archives, then import")
+    p.add_argument("ids", nargs="*", help="object ids (default: all in assets/ycb/manifest.yaml)")
+    p.add_argument("--dest", type=Path, default=None, help="download folder (default: in the cache)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p = asub.add_parser("import-meshes", help="import any folder of .obj/.stl/.ply meshes as a set")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--set", required=True, dest="set_name", help="name of the new object set")
+    p.add_argument("--density", type=float, default=500.0, help="kg/m^3 (default 500)")
+    p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (e.g. 0.001)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+
+    p = sub.add_parser("scene", help="generate one scene and capture it with the wrist camera")
+    _add_task_arg(p)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+
+    p = sub.add_parser("scenes", help="generate and capture every scene of a task's protocol")
+    _add_task_arg(p)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+
+    p = sub.add_parser("bench-world", help="time scene generation, rendering, fusion, asset import")
+    p.add_argument("--task", default="real_robot_table")
+    p.add_argument("--scenes", type=int, default=5)
+    p.add_argument("--out", type=Path, default=None, help="also write figures.json here")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return int(_dispatch(args) or 0)
+    except NcdBenchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def _dispatch(args: argparse.Namespace) -> int | None:
+    if args.command == "tasks":
+        return _cmd_tasks(args)
+    if args.command == "assets":
+        return _cmd_assets(args)
+    if args.command == "scene":
+        return _cmd_scene(args)
+    if args.command == "scenes":
+        return _cmd_scenes(args)
+    if args.command == "bench-world":
+        from ncd_bench.world_bench import run_world_bench
+
+        run_world_bench(args.task, n_scenes=args.scenes, out=args.out)
+        return 0
+    raise NcdBenchError(f"unknown command {args.command}")
+
+
+def _cmd_tasks(args: argparse.Namespace) -> int:
+    import yaml
+
+    from ncd_bench.config import TASKS_DIR, load_task
+
+    if args.task:
+        print(yaml.safe_dump(load_task(args.task).to_dict(), sort_keys=False))
+        return 0
+    for path in sorted(TASKS_DIR.glob("*.yaml")):
+        task = load_task(path)
+        print(f"{path.stem:20s} {task.description}")
+    return 0
+
+
+def _cmd_assets(args: argparse.Namespace) -> int:
+    from ncd_bench import assets
+
+    action = args.assets_command
+    if action == "list":
+        sets = assets.available_object_sets()
+        for name, objects in sets.items():
+            print(f"{name} ({len(objects)} objects)")
+            for obj in objects:
+                print(f"  {obj}")
+        return 0
+    if action == "build-procedural":
+        loaded = assets.load_object_set("procedural", workers=args.workers, progress=True)
+    elif action == "import-ycb":
+        loaded = assets.import_ycb(args.dir, args.ids, workers=args.workers, progress=True)
+    elif action == "fetch-ycb":
+        dest = args.dest or assets.cache_dir() / "downloads" / "ycb"
+        folder = assets.fetch_ycb(args.ids or None, dest)
+        loaded = assets.import_ycb(folder, args.ids or None, workers=args.workers, progress=True)
+    elif action == "import-meshes":
+        loaded = assets.import_meshes(
+            args.dir, args.set_name, density=args.density, scale=args.scale, workers=args.workers,
+            progress=True,
+        )
+    else:
+        raise NcdBenchError(f"unknown assets action {action}")
+    for a in loaded:
+        print(f"{a.object_set}/{a.name}: {a.mass * 1000:.0f} g, {len(a.hulls)} hulls")
+    print(f"{len(loaded)} objects ready in {assets.cache_dir()}")
+    return 0
+
+
+def _capture_scene(task, seed: int, out: Path, backend: str, pool=None) -> dict:
+    import numpy as np
+
+    from ncd_bench.perception import Camera
+    from ncd_bench.scene import generate_scene
+
+    t0 = time.perf_counter()
+    scene = generate_scene(task, seed, pool)
+    t1 = time.perf_counter()
+    with Camera(scene, backend=backend) as camera:
+        obs = camera.capture(np.random.default_rng([seed, 1]))
+        render_backend = camera.renderer.backend
+    t2 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    scene.save_json(out / "scene.json")
+    obs.save(out)
+    return {
+        "seed": seed,
+        "objects": [o.name for o in scene.objects],
+        "object_set": scene.objects[0].object_set,
+        "points": len(obs.cloud),
+        "scene_s": t1 - t0,
+        "capture_s": t2 - t1,
+        "render_backend": render_backend,
+    }
+
+
+def _cmd_scene(args: argparse.Namespace) -> int:
+    from ncd_bench.config import load_task
+
+    task = load_task(args.task)
+    info = _capture_scene(task, args.seed, args.out, args.backend)
+    print(json.dumps(info, indent=2))
+    print(f"wrote scene.json, camera.json, depth.npy, depth.png, rgb.png, points.npy to {args.out}")
+    return 0
+
+
+def _cmd_scenes(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ncd_bench.config import load_task
+    from ncd_bench.scene import load_task_assets
+
+    task = load_task(args.task)
+    n = args.scenes if args.scenes is not None else task.protocol.scenes
+    pool = load_task_assets(task, progress=True)
+    index_path = args.out / "scenes.jsonl"
+    args.out.mkdir(parents=True, exist_ok=True)
+    done = set()
+    if index_path.exists():  # resume: skip scenes already written
+        done = {json.loads(line)["seed"] for line in index_path.read_text().splitlines() if line}
+    with index_path.open("a") as index:
+        for i in tqdm(range(n), desc=f"{task.name} scenes"):
+            seed = task.protocol.seed + i
+            if seed in done:
+                continue
+            info = _capture_scene(task, seed, args.out / f"scene_{i:03d}", args.backend, pool)
+            index.write(json.dumps(info) + "\n")
+            index.flush()
+    print(f"{n} scenes of '{task.name}' ({pool[0].object_set} objects) in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

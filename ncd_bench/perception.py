@@ -1,0 +1,249 @@
+"""Multi-view capture with the wrist camera: plan view poses, render depth, fuse a point cloud.
+
+As in the paper's real-robot set-up (a wrist-mounted RealSense D435i whose depth images are fused
+with KinectFusion), the arm brings the wrist camera to several viewpoints on a ring above the
+workspace, each depth image gets the D435i-like noise model, and the views are fused
+(:mod:`ncd_bench.fusion`) into one world-frame cloud cropped to the workspace.
+
+The arm is placed at each view configuration kinematically: the objects are at rest and the views
+are high above them, so moving there with physics would give the same images while costing about
+a second of simulated motion per view. The arm state is restored afterwards, so a capture never
+changes the scene.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import imageio.v3 as iio
+import mujoco
+import numpy as np
+
+from ncd_bench.camera import (
+    CameraIntrinsics,
+    DepthNoiseConfig,
+    DepthRenderer,
+    apply_depth_noise,
+    camera_pose,
+)
+from ncd_bench.config import CameraConfig
+from ncd_bench.exceptions import UnreachableError
+from ncd_bench.fusion import PointCloud, fuse_views
+from ncd_bench.robot import HOME_Q, WRIST_CAMERA_NAME, Robot, T_flange_camera
+from ncd_bench.scene import Scene
+
+
+@dataclass(frozen=True)
+class View:
+    """One captured view: z-depth [m] (0 = no return), RGB, camera pose, arm configuration."""
+
+    depth: np.ndarray  # (H, W) float32
+    rgb: np.ndarray | None  # (H, W, 3) uint8
+    T_world_camera: np.ndarray  # (4, 4), OpenCV convention (z forward, y down)
+    arm_q: np.ndarray  # (6,)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a policy sees: the depth views, the cameras, and the fused cloud with normals."""
+
+    views: tuple[View, ...]
+    intrinsics: CameraIntrinsics
+    cloud: PointCloud
+
+    def camera_dict(self) -> dict[str, Any]:
+        """The content of ``camera.json``: intrinsics and per-view extrinsics."""
+        return {
+            "intrinsics": self.intrinsics.to_dict(),
+            "convention": "T_world_camera, OpenCV camera frame (x right, y down, z forward)",
+            "views": [
+                {"T_world_camera": v.T_world_camera.tolist(), "arm_q": v.arm_q.tolist()}
+                for v in self.views
+            ],
+        }
+
+    def save(self, out_dir: Path) -> None:
+        """Write ``camera.json``, ``depth.npy`` (V, H, W), ``depth.png``, ``rgb.png``,
+        ``points.npy`` and ``normals.npy`` to ``out_dir``."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "camera.json").write_text(json.dumps(self.camera_dict(), indent=2))
+        depths = np.stack([v.depth for v in self.views]).astype(np.float32)
+        np.save(out / "depth.npy", depths)
+        iio.imwrite(out / "depth.png", _tile([colorize_depth(d, self.intrinsics) for d in depths]))
+        if all(v.rgb is not None for v in self.views):
+            iio.imwrite(out / "rgb.png", _tile([v.rgb for v in self.views]))  # type: ignore[misc]
+        np.save(out / "points.npy", self.cloud.points.astype(np.float32))
+        np.save(out / "normals.npy", self.cloud.normals.astype(np.float32))
+
+
+def colorize_depth(depth: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """An 8-bit RGB picture of a depth image (near = bright); invalid pixels black."""
+    import matplotlib
+
+    valid = depth > 0
+    out = np.zeros((*depth.shape, 3), dtype=np.uint8)
+    if valid.any():
+        lo, hi = float(depth[valid].min()), float(depth[valid].max())
+        norm = (depth - lo) / max(hi - lo, 1e-6)
+        rgb = matplotlib.colormaps["viridis"](1.0 - norm)[..., :3]
+        out[valid] = (rgb[valid] * 255).astype(np.uint8)
+    return out
+
+
+def _tile(images: list[np.ndarray]) -> np.ndarray:
+    """Images side by side in rows of at most 2."""
+    cols = min(2, len(images))
+    rows = math.ceil(len(images) / cols)
+    h, w = images[0].shape[:2]
+    grid = np.zeros((rows * h, cols * w, 3), dtype=np.uint8)
+    for i, img in enumerate(images):
+        r, c = divmod(i, cols)
+        grid[r * h : (r + 1) * h, c * w : (c + 1) * w] = img
+    return grid
+
+
+def view_camera_poses(cfg: CameraConfig) -> list[np.ndarray]:
+    """World poses of the wrist camera (MuJoCo convention: looks along -z, y up) for each view.
+
+    The viewpoints lie on a ring of radius ``view_radius`` at height ``view_height`` around
+    ``target``, all looking at ``target``; with one view the camera looks straight down.
+    """
+    target = np.asarray(cfg.target, dtype=float)
+    poses = []
+    for i in range(cfg.views):
+        if cfg.views == 1:
+            eye = target + np.array([1e-3, 0.0, cfg.view_height - target[2]])
+        else:
+            angle = 2 * math.pi * i / cfg.views + math.pi / cfg.views
+            eye = np.array(
+                [
+                    target[0] + cfg.view_radius * math.cos(angle),
+                    target[1] + cfg.view_radius * math.sin(angle),
+                    cfg.view_height,
+                ]
+            )
+        back = eye - target  # camera +z points away from what it looks at
+        back /= np.linalg.norm(back)
+        right = np.cross([0.0, 0.0, 1.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([right, up, back])
+        T[:3, 3] = eye
+        poses.append(T)
+    return poses
+
+
+def _roll(angle: float) -> np.ndarray:
+    """Rotation about the camera's optical axis."""
+    T = np.eye(4)
+    c, s = math.cos(angle), math.sin(angle)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def plan_views(scene: Scene) -> list[np.ndarray]:
+    """Arm configurations that put the wrist camera at each view pose.
+
+    The roll of the camera about its optical axis is free; of the four quarter-turn rolls the
+    reachable one closest to the home configuration is used.
+
+    Raises:
+        UnreachableError: a view pose cannot be reached with any roll.
+    """
+    robot, data = scene.robot, scene.data
+    T_camera_flange = np.linalg.inv(T_flange_camera())
+    configs = []
+    for k, T_world_cam in enumerate(view_camera_poses(scene.task.camera)):
+        best: tuple[float, np.ndarray] | None = None
+        for roll in (0.0, math.pi / 2, math.pi, -math.pi / 2):
+            T_world_flange = T_world_cam @ _roll(roll) @ T_camera_flange
+            try:
+                q = robot.ik(data, T_world_flange, HOME_Q, frame="flange")
+            except UnreachableError:
+                continue
+            cost = float(np.sum(np.square(q - HOME_Q)))
+            if best is None or cost < best[0]:
+                best = (cost, q)
+        if best is None:
+            raise UnreachableError(
+                f"camera view {k} at {T_world_cam[:3, 3].round(3).tolist()} is out of the arm's reach; "
+                "lower camera.view_radius or camera.view_height"
+            )
+        configs.append(best[1])
+    return configs
+
+
+class Camera:
+    """The wrist camera of one scene: renders, adds noise, fuses. Close it (or use ``with``)."""
+
+    def __init__(self, scene: Scene, backend: str = "auto", rgb: bool = True) -> None:
+        self.scene = scene
+        self.cfg = scene.task.camera
+        self.renderer = DepthRenderer(scene.model, scene.intrinsics, backend=backend)
+        self.noise = DepthNoiseConfig(enabled=self.cfg.noise)
+        self.view_configs = plan_views(scene)
+        self.rgb = rgb
+
+    def __enter__(self) -> Camera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def capture(self, rng: np.random.Generator) -> Observation:
+        """Capture every view, fuse them, and restore the arm; the scene is left unchanged."""
+        scene, robot, data = self.scene, self.scene.robot, self.scene.data
+        saved = _ArmState.save(robot, data)
+        views = []
+        try:
+            for q in self.view_configs:
+                robot.set_configuration(data, q)
+                depth = self.renderer.render_depth(data, WRIST_CAMERA_NAME)
+                if self.noise.enabled:
+                    depth = apply_depth_noise(depth, self.noise, rng)
+                rgb = self.renderer.render_rgb(data, WRIST_CAMERA_NAME) if self.rgb else None
+                views.append(
+                    View(
+                        depth=depth.astype(np.float32),
+                        rgb=rgb,
+                        T_world_camera=camera_pose(scene.model, data, WRIST_CAMERA_NAME),
+                        arm_q=q.copy(),
+                    )
+                )
+        finally:
+            saved.restore(robot, data)
+        cloud = fuse_views(
+            [v.depth for v in views],
+            scene.intrinsics,
+            [v.T_world_camera for v in views],
+            bounds=np.asarray(self.cfg.workspace),
+            voxel_size=self.cfg.voxel_size,
+            method=self.cfg.fusion,
+        ).crop(np.asarray(self.cfg.workspace))
+        return Observation(views=tuple(views), intrinsics=scene.intrinsics, cloud=cloud)
+
+
+@dataclass(frozen=True)
+class _ArmState:
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ctrl: np.ndarray
+
+    @classmethod
+    def save(cls, robot: Robot, data: mujoco.MjData) -> _ArmState:
+        return cls(data.qpos[robot.qpos_adr].copy(), data.qvel[robot.dof_adr].copy(), data.ctrl.copy())
+
+    def restore(self, robot: Robot, data: mujoco.MjData) -> None:
+        data.qpos[robot.qpos_adr] = self.qpos
+        data.qvel[robot.dof_adr] = self.qvel
+        data.ctrl[:] = self.ctrl
+        mujoco.mj_forward(robot.model, data)

@@ -1,0 +1,76 @@
+"""Task configs: every shipped task loads; bad YAML, unknown keys and bad values are clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ncd_bench.cli import main
+from ncd_bench.config import TASKS_DIR, load_task
+from ncd_bench.exceptions import ConfigError
+
+SHIPPED = sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
+
+
+def test_required_tasks_are_shipped() -> None:
+    assert {"real_robot_table", "pile", "packed", "smoke"} <= set(SHIPPED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_task_loads(name: str) -> None:
+    task = load_task(name)
+    assert task.name == name
+    assert task.objects.count >= 1
+
+
+def test_real_robot_table_is_the_paper_protocol() -> None:
+    task = load_task("real_robot_table")
+    assert (task.protocol.scenes, task.objects.count, task.protocol.attempts_per_scene) == (20, 5, 5)
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "task.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_unknown_key_names_the_key_and_the_valid_ones(tmp_path: Path) -> None:
+    path = _write(tmp_path, "placement:\n  mdoe: pile\n")
+    with pytest.raises(ConfigError, match=r"placement\.mdoe: unknown key; valid keys: mode"):
+        load_task(path)
+
+
+def test_bad_yaml_is_a_config_error(tmp_path: Path) -> None:
+    path = _write(tmp_path, "objects: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_task(path)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("objects:\n  count: 0\n", "objects.count"),
+        ("objects:\n  count: two\n", "expected an integer"),
+        ("placement:\n  mode: stack\n", "is not one of pile, packed"),
+        ("robot:\n  grip_force: 500\n", "robot.grip_force: must be within"),
+        ("camera:\n  views: 0\n", "camera.views"),
+        ("placement:\n  region: [[0.1, 0.1], [-0.1, -0.1]]\n", "placement.region"),
+        ("- a list\n", "expected a mapping"),
+    ],
+)
+def test_bad_values_are_reported(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_task(_write(tmp_path, text))
+
+
+def test_missing_task_lists_the_shipped_ones() -> None:
+    with pytest.raises(ConfigError, match="shipped tasks: .*smoke"):
+        load_task("no_such_task")
+
+
+def test_cli_reports_bad_config_without_traceback(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    path = _write(tmp_path, "placement:\n  mdoe: pile\n")
+    assert main(["tasks", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "placement.mdoe" in err and "Traceback" not in err

@@ -1,0 +1,129 @@
+"""Clutter scenes: deterministic, settled, on the table; captures match the true geometry."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from ncd_bench import assets
+from ncd_bench.cli import main
+from ncd_bench.config import TASKS_DIR, load_task
+from ncd_bench.perception import Camera
+from ncd_bench.scene import generate_scene
+
+
+@pytest.fixture(scope="module")
+def pool() -> list[assets.ObjectAsset]:
+    return assets.load_object_set("procedural", progress=False)
+
+
+def _poses(scene) -> np.ndarray:
+    return np.array([[*o.pos, *o.quat] for o in scene.objects])
+
+
+def test_same_task_and_seed_give_the_same_scene(pool) -> None:
+    task = load_task("pile")
+    a, b = generate_scene(task, 3, pool), generate_scene(task, 3, pool)
+    assert [o.name for o in a.objects] == [o.name for o in b.objects]
+    np.testing.assert_array_equal(_poses(a), _poses(b))
+    c = generate_scene(task, 4, pool)
+    assert not np.array_equal(_poses(a), _poses(c))
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in TASKS_DIR.glob("*.yaml")))
+def test_every_task_builds_a_settled_scene_that_runs_without_warnings(name: str, pool) -> None:
+    task = load_task(name)
+    scene = generate_scene(task, task.protocol.seed, pool)
+    assert len(scene.objects) == task.objects.count
+    model, data = scene.model, scene.data
+    dofs = [model.jnt_dofadr[model.body_jntadr[b]] for b in scene.object_body_ids]
+    speeds = [np.linalg.norm(data.qvel[d : d + 3]) for d in dofs]
+    assert max(speeds) < task.placement.settle_speed
+    start = data.xpos[scene.object_body_ids].copy()
+    mujoco.mj_step(model, data, int(1.0 / model.opt.timestep))
+    assert all(w.number == 0 for w in data.warning)
+    # Settled objects stay put while the robot holds its pose.
+    assert np.abs(data.xpos[scene.object_body_ids] - start).max() < 0.01
+    for o in scene.objects:
+        assert abs(o.pos[0]) < 0.4 and abs(o.pos[1]) < 0.5 and o.pos[2] > 0
+
+
+def test_packed_objects_stand_upright_without_overlap(pool) -> None:
+    task = load_task("packed")
+    scene = generate_scene(task, 1, pool)
+    for body in scene.object_poses().values():
+        assert body[2, 2] > 0.9  # object z axis still points up
+    meshes = [scene.mesh_in_world(o.body) for o in scene.objects]
+    for i in range(len(meshes)):
+        for j in range(i + 1, len(meshes)):
+            d = trimesh.proximity.closest_point(meshes[j], meshes[i].vertices[::10])[1]
+            assert d.min() > 1e-3, f"{scene.objects[i].name} touches {scene.objects[j].name}"
+
+
+def test_removed_object_leaves_the_table(pool) -> None:
+    task = load_task("smoke")
+    scene = generate_scene(task, 0, pool)
+    body = scene.objects[0].body
+    scene.remove_object(body)
+    assert body not in scene.object_poses()
+    mujoco.mj_step(scene.model, scene.data, 200)
+    assert scene.data.body(body).xpos[2] < -0.5  # on the floor, not the table
+
+
+def _distance_to_truth(scene, points: np.ndarray) -> np.ndarray:
+    """Distance of each point to the nearest true surface: the table top or an object mesh."""
+    dist = np.abs(points[:, 2])  # table top plane z = 0
+    for o in scene.objects:
+        mesh = scene.mesh_in_world(o.body)
+        near = np.linalg.norm(points - mesh.centroid, axis=1) < np.linalg.norm(mesh.extents)
+        if near.any():
+            d = np.abs(trimesh.proximity.signed_distance(mesh, points[near]))
+            dist[near] = np.minimum(dist[near], d)
+    return dist
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_fused_cloud_matches_true_geometry(pool, noise: bool) -> None:
+    task = load_task("packed")
+    task = task.replace(camera=type(task.camera)(**{**task.camera.__dict__, "noise": noise}))
+    scene = generate_scene(task, 2, pool)
+    with Camera(scene, rgb=False) as camera:
+        obs = camera.capture(np.random.default_rng(0))
+    assert len(obs.views) == task.camera.views
+    points = obs.cloud.points
+    assert len(points) > 5000
+    lo, hi = np.asarray(task.camera.workspace)
+    assert np.all(points >= lo - 1e-6) and np.all(points <= hi + 1e-6)
+    dist = _distance_to_truth(scene, points)
+    assert np.median(dist) < (0.0015 if not noise else 0.003)
+    assert np.percentile(dist, 90) < 0.005
+    # Points on object tops are within 3 mm of the true top surface.
+    for o in scene.objects:
+        mesh = scene.mesh_in_world(o.body)
+        top = mesh.bounds[1, 2]
+        inside = (
+            (points[:, 0] > mesh.bounds[0, 0]) & (points[:, 0] < mesh.bounds[1, 0])
+            & (points[:, 1] > mesh.bounds[0, 1]) & (points[:, 1] < mesh.bounds[1, 1])
+        )
+        if inside.sum() > 20:
+            assert abs(points[inside, 2].max() - top) < 0.003 + (0.002 if noise else 0.0)
+
+
+def test_scene_command_writes_every_output(tmp_path: Path) -> None:
+    out = tmp_path / "scene"
+    assert main(["scene", "smoke", "--seed", "5", "--out", str(out)]) == 0
+    for name in ("scene.json", "camera.json", "depth.npy", "depth.png", "rgb.png", "points.npy"):
+        assert (out / name).is_file(), name
+    info = json.loads((out / "scene.json").read_text())
+    assert info["seed"] == 5 and len(info["objects"]) == 3
+    depth = np.load(out / "depth.npy")
+    assert depth.dtype == np.float32 and depth.shape == (2, 480, 640)
+    points = np.load(out / "points.npy")
+    assert points.dtype == np.float32 and points.shape[1] == 3
+    cams = json.loads((out / "camera.json").read_text())
+    assert len(cams["views"]) == 2 and cams["intrinsics"]["width"] == 640
