@@ -22,7 +22,10 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
 # The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported).
+# Until the executor lands (issue 4) this generates and captures the real-robot protocol's scenes
+# and prints the world's figures.
 bench: $(STAMP)
+	$(VENV)/bin/ncd-bench scenes real_robot_table --out out/real_robot_table
 	$(VENV)/bin/ncd-bench bench-world --task real_robot_table --out out/bench-world
 
 figures: $(STAMP)

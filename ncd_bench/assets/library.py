@@ -147,7 +147,7 @@ def load_object_set(
     )
     if manifest is None:
         sets = sorted(available_object_sets(root))
-        hint = " (import YCB with `ncd-bench import-ycb DIR`)" if name == YCB else ""
+        hint = " (import YCB with `ncd-bench assets import-ycb DIR`)" if name == YCB else ""
         raise UnknownObjectError(
             f"unknown object set {name!r} in cache {root}{hint}; available sets: {', '.join(sets)}"
         )

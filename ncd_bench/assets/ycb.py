@@ -201,7 +201,7 @@ def _offline_message(url: str, reason: object) -> str:
         f"could not download {url} ({reason}). This machine cannot reach the YCB server. "
         "Download the *_google_16k.tgz archives on a machine with internet access, extract "
         "them into one folder (giving <id>/google_16k/textured.obj) and run "
-        "`ncd-bench import-ycb DIR` on it."
+        "`ncd-bench assets import-ycb DIR` on it."
     )
 
 
