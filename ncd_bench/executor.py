@@ -1,0 +1,366 @@
+"""Executing one grasp with the simulated UR10 + 2F-85, with physics-measured outcomes.
+
+The executor runs the paper's real-robot grasp as phases (VGN-style):
+
+1. **transit**: open the fingers to ``w + margin`` and move (joint space, within the UR10's
+   velocity limits) to the pre-grasp pose, ``pregrasp_distance`` back along the approach;
+2. **approach**: a straight Cartesian line to the grasp pose;
+3. **close**: close at the configured speed until the fingers stall, then squeeze with the
+   configured grip force;
+4. **lift**: a straight line 0.20 m up;
+5. **hold**: 1 s (optionally shaking).
+
+Everything is measured by the physics, nothing is assumed: which object was grasped is the object
+touching both fingers after closing; **success** means that object ends at least
+``success_height`` above where it started and still touches both fingers after the hold. Every
+contact of the arm or gripper with the table or with a non-target object during transit and
+approach is a collision event (bodies, phase, peak normal force).
+
+Frames: ``T_world_grasp`` is the GraspNet grasp frame (x approach, y closing); the ``tcp`` site
+of the gripper sits between the fingertips, i.e. at ``x = +depth`` in the grasp frame.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ncd_bench import robot as robot_lib
+from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.gripper import MAX_WIDTH, PREGRASP_DISTANCE
+from ncd_bench.scene import Scene
+
+
+class GraspOutcome(enum.Enum):
+    """How an attempt ended; each member carries the reason in words."""
+
+    SUCCESS = "success", "the object was lifted and held through the hold"
+    UNREACHABLE = "unreachable", "no inverse-kinematics solution for the pre-grasp, approach or lift"
+    COLLISION = "collision", "the approach was aborted on contact (abort_on_collision)"
+    EMPTY = "empty", "the fingers closed on nothing"
+    SLIPPED = "slipped", "the object was lost during the lift"
+    DROPPED = "dropped", "the object was lost during the hold"
+    TIMEOUT = "timeout", "the attempt exceeded its time budget"
+    SIM_ERROR = "sim_error", "the physics became unstable (NaN or runaway speeds)"
+
+    def __new__(cls, value: str, reason: str) -> GraspOutcome:
+        member = object.__new__(cls)
+        member._value_ = value
+        member.reason = reason  # type: ignore[attr-defined]
+        return member
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Parameters of one grasp attempt.
+
+    Attributes:
+        pregrasp_distance: Stand-off along the approach before the straight approach [m].
+        width_margin: The fingers open to the grasp width plus this [m] (capped at 85 mm).
+        approach_speed: Mean speed of the straight approach [m/s].
+        lift_height: Height of the straight lift [m].
+        lift_speed: Mean speed of the lift [m/s].
+        hold_time: Time the object is held after the lift [s].
+        shake: Shake the wrist during the hold (+-0.2 rad about the last joint, 2 Hz).
+        success_height: The object must end at least this much above its start [m].
+        speed_fraction: Fraction of the joint velocity limits used for the transit.
+        abort_on_collision: Stop the approach at the first collision (outcome ``collision``);
+            by default collisions are counted and the attempt goes on, as on the real robot.
+        contact_force_threshold: Contacts with a normal force below this [N] are not events
+            (numerical grazing contacts).
+        max_sim_time: Simulated-time budget of one attempt [s] (``timeout`` beyond it).
+    """
+
+    pregrasp_distance: float = PREGRASP_DISTANCE
+    width_margin: float = 0.01
+    approach_speed: float = 0.10
+    lift_height: float = 0.20
+    lift_speed: float = 0.20
+    hold_time: float = 1.0
+    shake: bool = False
+    success_height: float = 0.10
+    speed_fraction: float = 0.8
+    abort_on_collision: bool = False
+    contact_force_threshold: float = 0.5
+    max_sim_time: float = 20.0
+
+
+@dataclass
+class CollisionEvent:
+    """One robot-vs-obstacle contact pair during transit or approach."""
+
+    phase: str
+    robot_body: str
+    other_body: str
+    peak_force: float
+    first_time: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "phase": self.phase,
+            "robot_body": self.robot_body,
+            "other_body": self.other_body,
+            "peak_force": round(self.peak_force, 3),
+            "first_time": round(self.first_time, 4),
+        }
+
+
+@dataclass
+class AttemptResult:
+    """The outcome of one grasp attempt, as measured by the physics."""
+
+    outcome: GraspOutcome
+    grasped_object: str | None = None
+    collisions: list[CollisionEvent] = field(default_factory=list)
+    lifted_height: float = 0.0
+    sim_time: float = 0.0
+    wall_time: float = 0.0
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.outcome is GraspOutcome.SUCCESS
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.collisions)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "success": self.success,
+            "outcome": self.outcome.value,
+            "reason": self.outcome.reason,  # type: ignore[attr-defined]
+            "grasped_object": self.grasped_object,
+            "collided": self.collided,
+            "collisions": len(self.collisions),
+            "collision_events": [c.to_dict() for c in self.collisions],
+            "lifted_height": round(self.lifted_height, 4),
+            "sim_time": round(self.sim_time, 3),
+            "wall_time": round(self.wall_time, 3),
+            "message": self.message,
+        }
+
+
+class _Budget(Exception):
+    """Raised inside a motion when the attempt ran out of simulated time."""
+
+
+class _ContactMonitor:
+    """Step callback recording robot-vs-obstacle contacts, keyed by body pair."""
+
+    def __init__(self, scene: Scene, cfg: ExecutorConfig, t_end: float) -> None:
+        model = scene.model
+        self.scene = scene
+        self.cfg = cfg
+        self.t_end = t_end
+        self.phase = "transit"
+        self.events: dict[tuple[int, int], CollisionEvent] = {}
+        self.abort = False
+        self.geom_body = model.geom_bodyid.copy()
+        self.is_robot = np.zeros(model.nbody, dtype=bool)
+        self.is_robot[list(scene.robot.robot_bodies)] = True
+        self.excluded: set[int] = set()  # bodies that are not obstacles (the target, once known)
+        self._force = np.zeros(6)
+
+    def __call__(self, data: mujoco.MjData) -> bool:
+        if data.time > self.t_end:
+            raise _Budget()
+        if self.phase not in ("transit", "approach") or data.ncon == 0:
+            return False
+        geoms = data.contact.geom[: data.ncon]
+        b1, b2 = self.geom_body[geoms[:, 0]], self.geom_body[geoms[:, 1]]
+        r1, r2 = self.is_robot[b1], self.is_robot[b2]
+        hits = np.nonzero(r1 ^ r2)[0]
+        for i in hits:
+            robot_b, other_b = (b1[i], b2[i]) if r1[i] else (b2[i], b1[i])
+            if other_b in self.excluded:
+                continue
+            mujoco.mj_contactForce(self.scene.model, data, int(i), self._force)
+            force = abs(float(self._force[0]))
+            if force < self.cfg.contact_force_threshold:
+                continue
+            key = (int(robot_b), int(other_b))
+            event = self.events.get(key)
+            if event is None:
+                self.events[key] = CollisionEvent(
+                    phase=self.phase,
+                    robot_body=self.scene.model.body(int(robot_b)).name,
+                    other_body=self.scene.model.body(int(other_b)).name,
+                    peak_force=force,
+                    first_time=float(data.time),
+                )
+            else:
+                event.peak_force = max(event.peak_force, force)
+            if self.cfg.abort_on_collision and self.phase == "approach":
+                self.abort = True
+        return self.abort
+
+
+def _translate(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    out = T.copy()
+    out[:3, 3] = T[:3, 3] + offset
+    return out
+
+
+def _line_path(
+    robot: robot_lib.Robot, data: mujoco.MjData, T_start: np.ndarray, T_goal: np.ndarray,
+    q_seed: np.ndarray, steps: int = 25,
+) -> np.ndarray:
+    """Joint path of a straight tcp line (fixed orientation), each waypoint seeded by the last.
+
+    Raises:
+        UnreachableError: a waypoint has no solution, or the arm would flip branch mid-line.
+    """
+    q = q_seed
+    path = []
+    for s in np.linspace(0.0, 1.0, steps):
+        T = T_start.copy()
+        T[:3, 3] = T_start[:3, 3] + s * (T_goal[:3, 3] - T_start[:3, 3])
+        q_next = robot.ik(data, T, q)
+        if path and float(np.max(np.abs(q_next - q))) > 0.3:
+            raise UnreachableError("the straight line crosses a singularity (IK branch flip)")
+        q = q_next
+        path.append(q)
+    return np.array(path)
+
+
+def objects_between_fingers(scene: Scene) -> list[str]:
+    """Object bodies touching both fingers (pads or finger links) right now."""
+    model, data, robot = scene.model, scene.data, scene.robot
+    left = model.body(f"{robot_lib.GRIPPER_PREFIX}left_finger").id
+    right = model.body(f"{robot_lib.GRIPPER_PREFIX}right_finger").id
+    object_ids = set(scene.object_body_ids)
+    touching: dict[int, set[int]] = {}
+    geoms = data.contact.geom[: data.ncon]
+    for g1, g2 in geoms:
+        b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
+        for finger, other in ((b1, b2), (b2, b1)):
+            if finger in (left, right) and other in object_ids:
+                touching.setdefault(other, set()).add(finger)
+    return [model.body(b).name for b, fingers in touching.items() if len(fingers) == 2]
+
+
+def _nearest_object(scene: Scene, point: np.ndarray) -> int | None:
+    """Body id of the object whose centre is nearest to ``point`` (for collision bookkeeping)."""
+    poses = scene.object_poses()
+    if not poses:
+        return None
+    name = min(poses, key=lambda b: float(np.linalg.norm(poses[b][:3, 3] - point)))
+    return scene.model.body(name).id
+
+
+def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = None) -> AttemptResult:
+    """Execute the first grasp of ``grasp`` in ``scene`` (whose state it advances).
+
+    Never raises for a failed attempt: IK failures, physics blow-ups and time-outs become
+    outcomes. The caller decides what to do with a grasped object (e.g. remove it).
+    """
+    cfg = cfg or ExecutorConfig()
+    if len(grasp) == 0:
+        raise NcdBenchError("execute_grasp: the grasp batch is empty")
+    wall0 = time.perf_counter()
+    model, data, robot = scene.model, scene.data, scene.robot
+    t0 = data.time
+    g = grasp[0]
+    T_world_grasp = g.tool_poses()[0]
+    approach = T_world_grasp[:3, 0]
+    T_world_tcp = _translate(T_world_grasp, float(g.depths[0]) * approach)
+    T_world_pre = _translate(T_world_tcp, -cfg.pregrasp_distance * approach)
+    T_world_lift = _translate(T_world_tcp, np.array([0.0, 0.0, cfg.lift_height]))
+    monitor = _ContactMonitor(scene, cfg, t_end=t0 + cfg.max_sim_time)
+    z_before = {body: float(T[2, 3]) for body, T in scene.object_poses().items()}
+    target_guess = _nearest_object(scene, T_world_grasp[:3, 3])
+    if target_guess is not None:
+        monitor.excluded.add(target_guess)
+
+    def finish(outcome: GraspOutcome, grasped: str | None = None, lifted: float = 0.0,
+               message: str = "") -> AttemptResult:
+        return AttemptResult(
+            outcome=outcome,
+            grasped_object=grasped,
+            collisions=list(monitor.events.values()),
+            lifted_height=lifted,
+            sim_time=float(data.time - t0),
+            wall_time=time.perf_counter() - wall0,
+            message=message,
+        )
+
+    # Plan everything first: an unreachable grasp does not move the robot.
+    try:
+        q_pre = robot.ik(data, T_world_pre, robot.arm_q(data))
+        approach_path = _line_path(robot, data, T_world_pre, T_world_tcp, q_pre)
+    except UnreachableError as exc:
+        return finish(GraspOutcome.UNREACHABLE, message=str(exc))
+
+    try:
+        # 1. transit, opening the fingers on the way.
+        data.ctrl[robot.gripper_actuator] = min(float(g.widths[0]) + cfg.width_margin, MAX_WIDTH)
+        robot_lib.move_joints(robot, data, q_pre, cfg.speed_fraction, callback=monitor)
+        robot_lib.open_gripper(robot, data, min(float(g.widths[0]) + cfg.width_margin, MAX_WIDTH))
+        # 2. straight approach.
+        monitor.phase = "approach"
+        approach_time = max(cfg.pregrasp_distance / cfg.approach_speed, 0.2)
+        robot_lib.follow_joint_path(robot, data, approach_path, approach_time, callback=monitor)
+        if monitor.abort:
+            return finish(GraspOutcome.COLLISION, message="contact during the approach")
+        # 3. close.
+        monitor.phase = "close"
+        robot_lib.close_gripper(robot, data, scene.task.robot.closing_speed, callback=monitor)
+        held = objects_between_fingers(scene)
+        if not held:
+            return finish(GraspOutcome.EMPTY)
+        target = held[0]
+        target_id = model.body(target).id
+        # Re-attribute: contacts with the grasped object were not collisions.
+        if target_guess is not None and target_guess != target_id:
+            monitor.events = {
+                k: e for k, e in monitor.events.items() if k[1] != target_id
+            }
+        z_start = z_before[target]
+        # 4. lift.
+        monitor.phase = "lift"
+        try:
+            lift_path = _line_path(robot, data, robot.T_world_tcp(data), T_world_lift, robot.arm_q(data))
+        except UnreachableError as exc:
+            return finish(GraspOutcome.UNREACHABLE, target, message=f"lift: {exc}")
+        lift_time = max(cfg.lift_height / cfg.lift_speed, 0.2)
+        robot_lib.follow_joint_path(robot, data, lift_path, lift_time, callback=monitor)
+        if target not in objects_between_fingers(scene):
+            return finish(GraspOutcome.SLIPPED, target, float(data.body(target).xpos[2] - z_start))
+        # 5. hold.
+        monitor.phase = "hold"
+        _hold(robot, data, cfg, monitor)
+        lifted = float(data.body(target).xpos[2] - z_start)
+        if target not in objects_between_fingers(scene) or lifted < cfg.success_height:
+            return finish(GraspOutcome.DROPPED, target, lifted)
+        return finish(GraspOutcome.SUCCESS, target, lifted)
+    except _Budget:
+        return finish(GraspOutcome.TIMEOUT, message=f"over {cfg.max_sim_time} s of simulated time")
+    except SimulationError as exc:
+        return finish(GraspOutcome.SIM_ERROR, message=str(exc))
+
+
+def _hold(robot: robot_lib.Robot, data: mujoco.MjData, cfg: ExecutorConfig, monitor: _ContactMonitor) -> None:
+    model = robot.model
+    dt = model.opt.timestep
+    steps = int(cfg.hold_time / dt)
+    if not cfg.shake:
+        robot_lib.step(model, data, steps, monitor)
+        return
+    q_hold = robot.arm_q(data)
+    for i in range(steps):
+        t = i * dt
+        q = q_hold.copy()
+        q[5] += 0.2 * math.sin(2 * math.pi * 2.0 * t)
+        qd = np.zeros(6)
+        qd[5] = 0.2 * 2 * math.pi * 2.0 * math.cos(2 * math.pi * 2.0 * t)
+        robot.command_arm(data, q, qd)
+        robot_lib.step(model, data, 1, monitor)
+    robot.command_arm(data, q_hold)
