@@ -12,3 +12,10 @@ parameters and limits in :mod:`ncd_bench.kinematics`, camera intrinsics in :mod:
 """
 
 __version__ = "0.1.0"
+
+import os as _os
+
+# Headless first: without a display, MuJoCo's default GL platform (GLFW) cannot make a context,
+# so pick EGL unless the user chose a platform. Must happen before mujoco is imported.
+if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
+    _os.environ["MUJOCO_GL"] = "egl"

@@ -63,7 +63,8 @@ class ExecutorConfig:
 
     Attributes:
         pregrasp_distance: Stand-off along the approach before the straight approach [m].
-        width_margin: The fingers open to the grasp width plus this [m] (capped at 85 mm).
+        width_margin: The fingers open to the grasp width (already the opening, with clearance)
+            plus this [m] (capped at 85 mm).
         approach_speed: Mean speed of the straight approach [m/s].
         lift_height: Height of the straight lift [m].
         lift_speed: Mean speed of the lift [m/s].
@@ -79,7 +80,7 @@ class ExecutorConfig:
     """
 
     pregrasp_distance: float = PREGRASP_DISTANCE
-    width_margin: float = 0.01
+    width_margin: float = 0.005
     approach_speed: float = 0.10
     lift_height: float = 0.20
     lift_speed: float = 0.20

@@ -1,0 +1,238 @@
+"""Grasp policies: one interface, found by name.
+
+A policy maps an :class:`~ncd_bench.perception.Observation` (fused cloud with normals, depth
+views, cameras) to a ranked :class:`~ncd_bench.grasp.GraspBatch`, best first. Policies never see
+the ground-truth meshes, except the ``oracle`` (the upper bound of a perfect detector), which gets
+them through :class:`PlanContext.scene`.
+
+Policies are found by name: the built-ins register themselves with :func:`register_policy`;
+other packages add theirs through the ``ncd_bench.policies`` entry-point group (the value is a
+zero-argument factory returning a :class:`Policy`), so learned policies plug into the runner and
+the env without touching them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ncd_bench.collision import empty_grasps, grasp_collides
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
+from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
+from ncd_bench.perception import Observation
+
+#: Entry-point group through which other packages register policies.
+ENTRY_POINT_GROUP = "ncd_bench.policies"
+
+
+@dataclass(frozen=True)
+class PlanContext:
+    """What a policy may use besides the observation.
+
+    Attributes:
+        rng: The policy's random generator (seeded by the runner, so runs are reproducible).
+        scene: The simulated scene: privileged, for the ``oracle`` only.
+        table_z: Height of the table top [m].
+    """
+
+    rng: np.random.Generator
+    scene: object | None = None
+    table_z: float = 0.0
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A grasp policy: ``plan(observation, context) -> GraspBatch`` ranked best first."""
+
+    name: str
+
+    def plan(self, observation: Observation, context: PlanContext) -> GraspBatch: ...
+
+
+PolicyFactory = Callable[[], Policy]
+_BUILTIN: dict[str, PolicyFactory] = {}
+
+
+def register_policy(name: str) -> Callable[[PolicyFactory], PolicyFactory]:
+    """Class decorator registering a built-in policy under ``name``."""
+
+    def wrap(factory: PolicyFactory) -> PolicyFactory:
+        _BUILTIN[name] = factory
+        return factory
+
+    return wrap
+
+
+def available_policies() -> list[str]:
+    """Names of every policy: the built-ins and those registered through entry points."""
+    names = set(_BUILTIN)
+    names.update(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    return sorted(names)
+
+
+def make_policy(name: str) -> Policy:
+    """Build the policy called ``name``.
+
+    Raises:
+        NcdBenchError: unknown name (the message lists the available ones).
+    """
+    if name in _BUILTIN:
+        return _BUILTIN[name]()
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            return ep.load()()
+    raise NcdBenchError(f"unknown policy '{name}'; available: {', '.join(available_policies())}")
+
+
+def _object_points(observation: Observation, table_z: float, clearance: float = 0.005) -> np.ndarray:
+    """Indices of cloud points that are not the table top."""
+    pts, nrm = observation.cloud.points, observation.cloud.normals
+    table = (pts[:, 2] < table_z + clearance) & (nrm[:, 2] > 0.8)
+    return np.nonzero(~table & (pts[:, 2] > table_z + 0.002))[0]
+
+
+@register_policy("random")
+@dataclass
+class RandomPolicy:
+    """Random grasps at random object-surface points: random approach from above, random angle,
+    full opening, medium depth. A lower bound, and a check that the pipeline runs."""
+
+    name: str = "random"
+    num_grasps: int = 50
+
+    def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
+        idx = _object_points(observation, context.table_z)
+        if len(idx) == 0:
+            return GraspBatch.from_array(np.zeros((0, 9)))
+        rng = context.rng
+        pick = rng.choice(idx, size=self.num_grasps)
+        approach = rng.normal(size=(self.num_grasps, 3))
+        approach[:, 2] = -np.abs(approach[:, 2]) - 0.5  # from above
+        approach /= np.linalg.norm(approach, axis=1, keepdims=True)
+        rows = np.column_stack(
+            [
+                observation.cloud.points[pick],
+                approach,
+                rng.uniform(-math.pi, math.pi, self.num_grasps),
+                np.full(self.num_grasps, MAX_WIDTH - 0.005),
+                np.full(self.num_grasps, 0.02),
+            ]
+        )
+        return GraspBatch.from_array(rows, scores=rng.uniform(size=self.num_grasps))
+
+
+@register_policy("antipodal")
+@dataclass
+class AntipodalPolicy:
+    """The classical baseline: antipodal sampling on the fused cloud (GPD-style candidates).
+
+    1. Seed points on the objects; the closing axis is the seed's inward normal.
+    2. March along it through the cloud to the first point whose outward normal faces the
+       opposite way (within ``antipodal_angle``): the second contact.
+    3. Approach directions around the closing axis, from above (within ``max_tilt`` of
+       straight down), at several depths.
+    4. Keep grasps that the exact collision function C(P, G) passes on the observed cloud and
+       that are not empty; rank by antipodality, verticality and depth.
+    """
+
+    name: str = "antipodal"
+    num_seeds: int = 400
+    num_approaches: int = 8
+    depths: tuple[float, ...] = (0.015, 0.025, 0.035)
+    antipodal_angle_deg: float = 25.0
+    max_tilt_deg: float = 60.0
+    march_step: float = 0.002
+    line_radius: float = 0.003
+    min_width: float = 0.008
+    width_margin: float = 0.012  # opening beyond the contact distance (clears noise and curvature)
+
+    def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
+        pts = observation.cloud.points.astype(np.float64)
+        nrm = observation.cloud.normals.astype(np.float64)
+        idx = _object_points(observation, context.table_z)
+        if len(idx) == 0:
+            return GraspBatch.from_array(np.zeros((0, 9)))
+        rng = context.rng
+        seeds = rng.choice(idx, size=min(self.num_seeds, len(idx)), replace=False)
+        tree = cKDTree(pts)
+        p1, n1 = pts[seeds], nrm[seeds]
+        closing = -n1
+        # March along the closing axis; the first point with an opposite normal is contact 2.
+        ts = np.arange(self.min_width, MAX_WIDTH, self.march_step)
+        probe = p1[:, None, :] + ts[None, :, None] * closing[:, None, :]
+        dist, near = tree.query(probe.reshape(-1, 3), distance_upper_bound=self.line_radius)
+        near = near.reshape(len(seeds), len(ts))
+        hit = np.isfinite(dist.reshape(len(seeds), len(ts)))
+        cos_lim = math.cos(math.radians(self.antipodal_angle_deg))
+        n2_all = np.where(hit[..., None], nrm[np.minimum(near, len(pts) - 1)], 0.0)
+        opposite = hit & (np.einsum("sij,sj->si", n2_all, closing) > cos_lim)
+        has = opposite.any(axis=1)
+        if not has.any():
+            return GraspBatch.from_array(np.zeros((0, 9)))
+        first = np.argmax(opposite, axis=1)
+        s = np.nonzero(has)[0]
+        j2 = near[s, first[s]]
+        p1, n1, p2, n2 = p1[s], n1[s], pts[j2], nrm[j2]
+        axis = p2 - p1
+        width = np.linalg.norm(axis, axis=1)
+        y = axis / width[:, None]
+        quality = np.minimum(np.einsum("ij,ij->i", -n1, y), np.einsum("ij,ij->i", n2, y))
+        centers = 0.5 * (p1 + p2)
+        grasps = self._candidates(centers, y, width + self.width_margin, quality)
+        if len(grasps) == 0:
+            return grasps
+        free = ~grasp_collides(pts, grasps) & ~empty_grasps(pts, grasps)
+        return grasps[free].sort_by_score().nms()
+
+    def _candidates(
+        self, centers: np.ndarray, y: np.ndarray, width: np.ndarray, quality: np.ndarray
+    ) -> GraspBatch:
+        """Approach directions around each closing axis, from above, at several depths."""
+        down = np.array([0.0, 0.0, -1.0])
+        # The approach in the plane normal to y that is closest to straight down.
+        a0 = down - np.einsum("ij,j->i", y, down)[:, None] * y
+        norm = np.linalg.norm(a0, axis=1)
+        ok = (norm > 1e-3) & (width <= MAX_WIDTH - 0.002)
+        a0 = a0[ok] / norm[ok, None]
+        y, centers, width, quality = y[ok], centers[ok], width[ok], quality[ok]
+        b0 = np.cross(y, a0)
+        max_tilt = math.radians(self.max_tilt_deg)
+        thetas = np.linspace(-max_tilt, max_tilt, self.num_approaches)
+        rows, scores = [], []
+        for theta in thetas:
+            approach = math.cos(theta) * a0 + math.sin(theta) * b0
+            vertical = -approach[:, 2]
+            keep = vertical > math.cos(max_tilt)
+            if not keep.any():
+                continue
+            R = np.stack([approach[keep], y[keep], np.cross(approach[keep], y[keep])], axis=2)
+            for depth in self.depths:
+                rows.append(
+                    GraspBatch.from_rotations(
+                        centers[keep], R, width[keep], np.full(keep.sum(), depth)
+                    ).to_array()
+                )
+                depth_term = (depth - DEPTH_RANGE[0]) / (DEPTH_RANGE[1] - DEPTH_RANGE[0])
+                scores.append(0.6 * quality[keep] + 0.3 * vertical[keep] + 0.1 * depth_term)
+        if not rows:
+            return GraspBatch.from_array(np.zeros((0, 9)))
+        return GraspBatch.from_array(np.concatenate(rows), scores=np.concatenate(scores))
+
+
+__all__ = [
+    "AntipodalPolicy",
+    "PlanContext",
+    "Policy",
+    "RandomPolicy",
+    "approach_angle_to_rotation",
+    "available_policies",
+    "make_policy",
+    "register_policy",
+]
