@@ -21,12 +21,14 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
-# The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported).
-# Until the executor lands (issue 4) this generates and captures the real-robot protocol's scenes
-# and prints the world's figures.
+# The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported):
+# the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
+# BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5).
+BENCH_POLICIES ?= antipodal random
+BENCH_OUT ?= out/real_robot_table
 bench: $(STAMP)
-	$(VENV)/bin/ncd-bench scenes real_robot_table --out out/real_robot_table
-	$(VENV)/bin/ncd-bench bench-world --task real_robot_table --out out/bench-world
+	$(VENV)/bin/ncd-bench bench real_robot_table $(foreach p,$(BENCH_POLICIES),--policy $(p)) \
+		--out $(BENCH_OUT) --resume
 
 figures: $(STAMP)
 	$(PY) bench/bench_world.py

@@ -67,6 +67,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
     p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
 
+    p = sub.add_parser("bench", help="run a task's grasping protocol for one or more policies")
+    _add_task_arg(p)
+    p.add_argument("--policy", action="append", required=True, dest="policies",
+                   help="policy name (repeatable); see `ncd-bench policies`")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (one scene each)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run scenes on a Ray cluster ('auto', an address, or 'local')")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument("--check", type=Path, default=None, metavar="BASELINE_REPORT",
+                   help="exit 1 when a policy's success rate falls below the baseline's minus --tolerance")
+    p.add_argument("--tolerance", type=float, default=0.05)
+
+    sub.add_parser("policies", help="list the available grasp policies")
+
     p = sub.add_parser("bench-world", help="time scene generation, rendering, fusion, asset import")
     p.add_argument("--task", default="real_robot_table")
     p.add_argument("--scenes", type=int, default=5)
@@ -76,9 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
-    )
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
     try:
         return int(_dispatch(args) or 0)
     except NcdBenchError as exc:
@@ -101,6 +117,13 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         return _cmd_scene(args)
     if args.command == "scenes":
         return _cmd_scenes(args)
+    if args.command == "bench":
+        return _cmd_bench(args)
+    if args.command == "policies":
+        from ncd_bench.policies import available_policies
+
+        print("\n".join(available_policies()))
+        return 0
     if args.command == "bench-world":
         from ncd_bench.world_bench import run_world_bench
 
@@ -215,6 +238,26 @@ def _cmd_scenes(args: argparse.Namespace) -> int:
             index.write(json.dumps(info) + "\n")
             index.flush()
     print(f"{n} scenes of '{task.name}' ({pool[0].object_set} objects) in {args.out}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ncd_bench.bench import check_regression, run_benchmark
+
+    if args.check is not None and not args.check.is_file():
+        raise NcdBenchError(f"baseline report not found: {args.check}")
+    report = run_benchmark(
+        args.task, args.policies, args.out, workers=args.workers, resume=args.resume,
+        ray_address=args.ray, scenes=args.scenes, backend=args.backend,
+    )
+    print((args.out / "report.md").read_text())
+    print(f"results: {args.out / 'results.jsonl'}, report: {args.out / 'report.json'}, plots: rates.png, scenes.png")
+    if args.check is not None:
+        problems = check_regression(report, args.check, args.tolerance)
+        if problems:
+            print("regression check FAILED:\n  " + "\n  ".join(problems), file=sys.stderr)
+            return 1
+        print(f"regression check passed (tolerance {args.tolerance})")
     return 0
 
 

@@ -14,7 +14,8 @@ Everything is measured by the physics, nothing is assumed: which object was gras
 touching both fingers after closing; **success** means that object ends at least
 ``success_height`` above where it started and still touches both fingers after the hold. Every
 contact of the arm or gripper with the table or with a non-target object during transit and
-approach is a collision event (bodies, phase, peak normal force).
+approach is a collision event (bodies, phase, peak normal force); the target is the object whose
+surface is nearest to the planned grasp centre (what the grasp aims at).
 
 Frames: ``T_world_grasp`` is the GraspNet grasp frame (x approach, y closing); the ``tcp`` site
 of the gripper sits between the fingertips, i.e. at ``x = +depth`` in the grasp frame.
@@ -49,6 +50,7 @@ class GraspOutcome(enum.Enum):
     DROPPED = "dropped", "the object was lost during the hold"
     TIMEOUT = "timeout", "the attempt exceeded its time budget"
     SIM_ERROR = "sim_error", "the physics became unstable (NaN or runaway speeds)"
+    NO_GRASP = "no_grasp", "the policy proposed no grasp (or none the arm can reach)"
 
     def __new__(cls, value: str, reason: str) -> GraspOutcome:
         member = object.__new__(cls)
@@ -248,13 +250,19 @@ def objects_between_fingers(scene: Scene) -> list[str]:
     return [model.body(b).name for b, fingers in touching.items() if len(fingers) == 2]
 
 
-def _nearest_object(scene: Scene, point: np.ndarray) -> int | None:
-    """Body id of the object whose centre is nearest to ``point`` (for collision bookkeeping)."""
-    poses = scene.object_poses()
-    if not poses:
-        return None
-    name = min(poses, key=lambda b: float(np.linalg.norm(poses[b][:3, 3] - point)))
-    return scene.model.body(name).id
+def intended_target(scene: Scene, point: np.ndarray) -> int | None:
+    """Body id of the object whose surface is nearest to the grasp centre: the object the grasp
+    aims at. Contacts with it during the approach are not collisions; all others are."""
+    import trimesh
+
+    best, best_d = None, math.inf
+    for body in scene.object_poses():
+        mesh = scene.mesh_in_world(body)
+        inside = mesh.contains(point[None])[0] if mesh.is_watertight else False
+        d = 0.0 if inside else float(trimesh.proximity.closest_point(mesh, point[None])[1][0])
+        if d < best_d:
+            best, best_d = scene.model.body(body).id, d
+    return best
 
 
 def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = None) -> AttemptResult:
@@ -277,7 +285,7 @@ def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = 
     T_world_lift = _translate(T_world_tcp, np.array([0.0, 0.0, cfg.lift_height]))
     monitor = _ContactMonitor(scene, cfg, t_end=t0 + cfg.max_sim_time)
     z_before = {body: float(T[2, 3]) for body, T in scene.object_poses().items()}
-    target_guess = _nearest_object(scene, T_world_grasp[:3, 3])
+    target_guess = intended_target(scene, T_world_grasp[:3, 3])
     if target_guess is not None:
         monitor.excluded.add(target_guess)
 
@@ -318,12 +326,6 @@ def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = 
         if not held:
             return finish(GraspOutcome.EMPTY)
         target = held[0]
-        target_id = model.body(target).id
-        # Re-attribute: contacts with the grasped object were not collisions.
-        if target_guess is not None and target_guess != target_id:
-            monitor.events = {
-                k: e for k, e in monitor.events.items() if k[1] != target_id
-            }
         z_start = z_before[target]
         # 4. lift.
         monitor.phase = "lift"

@@ -120,6 +120,32 @@ class Scene:
         self.removed.add(body)
         mujoco.mj_forward(self.model, self.data)
 
+    def set_object_pose(
+        self, body: str, pos: Sequence[float], quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        settle: float = 0.5,
+    ) -> None:
+        """Move an object (e.g. to build a hand-made test scene) and let the scene settle.
+
+        ``quat`` is (w, x, y, z). The recorded start pose of the object is updated too.
+        """
+        bid = self.model.body(body).id
+        adr = self.model.jnt_qposadr[self.model.body_jntadr[bid]]
+        dof = self.model.jnt_dofadr[self.model.body_jntadr[bid]]
+        self.data.qpos[adr : adr + 3] = pos
+        self.data.qpos[adr + 3 : adr + 7] = np.asarray(quat) / np.linalg.norm(quat)
+        self.data.qvel[dof : dof + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, int(settle / self.model.opt.timestep))
+        check_state(self.data)
+        self.objects = [
+            PlacedObject(
+                name=o.name, object_set=o.object_set, body=o.body, mass=o.mass,
+                pos=tuple(float(v) for v in self.data.xpos[b]),
+                quat=tuple(float(v) for v in self.data.xquat[b]),
+            )
+            for o, b in zip(self.objects, self.object_body_ids)
+        ]
+
     def to_dict(self) -> dict[str, Any]:
         """The content of ``scene.json``."""
         return {
@@ -255,7 +281,7 @@ def generate_scene(
         body_ids = [model.body(f"object_{i}").id for i in range(count)]
         _place_objects(model, data, chosen, body_ids, task, rng)
         settled_at = _settle(model, data, body_ids, task)
-        if settled_at is None or not _all_on_table(data, body_ids, placement.region):
+        if settled_at is None or not _all_in_workspace(data, body_ids, task.camera.workspace):
             continue
         objects = [
             PlacedObject(
@@ -369,12 +395,19 @@ def _settle(
     return None
 
 
-def _all_on_table(
-    data: mujoco.MjData, body_ids: Sequence[int], region: tuple[tuple[float, float], ...]
+def _all_in_workspace(
+    data: mujoco.MjData,
+    body_ids: Sequence[int],
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]],
+    margin: float = 0.03,
 ) -> bool:
+    """Every object is on the table and inside the camera workspace (so it can be seen)."""
+    (x0, y0, _), (x1, y1, _) = workspace
     hx, hy = TABLE_HALF_EXTENTS
     for b in body_ids:
         x, y, z = data.xpos[b]
         if z < OFF_TABLE_Z or abs(x) > hx or abs(y) > hy:
+            return False
+        if not (x0 + margin <= x <= x1 - margin and y0 + margin <= y <= y1 - margin):
             return False
     return True

@@ -1,0 +1,386 @@
+"""The benchmark runner: a task's protocol, per policy, with results written as they come.
+
+For every scene of the task (``protocol.scenes``, scene ``i`` seeded ``protocol.seed + i``) and
+every policy: generate the scene, then up to ``protocol.attempts_per_scene`` times re-image it
+(multi-view depth, fused cloud), plan, execute the best reachable grasp, and remove the object
+after a success (the paper's real-robot protocol, Section IV-F; VGN's clutter-removal rounds when
+``max_consecutive_failures`` is set).
+
+Output in ``DIR``:
+
+* ``results.jsonl``: one line per attempt, appended as it finishes;
+* ``scenes_done.jsonl``: one line per finished (policy, scene); ``--resume`` keeps the attempts of
+  finished scenes, drops those of a scene cut off mid-way and re-runs it (runs are deterministic,
+  so nothing is lost or duplicated);
+* ``report.json``, ``report.md`` and PNG plots, written at the end.
+
+Scenes run in parallel in local worker processes, or on a Ray cluster: each scene is an
+independent, seeded job, so the results are the same however they are scheduled.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ncd_bench import metrics
+from ncd_bench.config import TaskConfig, load_task
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome, execute_grasp
+from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.perception import Camera
+from ncd_bench.policies import PlanContext, make_policy
+from ncd_bench.robot import HOME_Q
+from ncd_bench.scene import OFF_TABLE_Z, Scene, generate_scene, load_task_assets, resolve_object_set
+
+log = logging.getLogger(__name__)
+
+#: The paper's reported real-robot success rate (Section IV-F), shown as a reference row.
+PAPER_REAL_ROBOT_SUCCESS = 0.94
+#: How many of a policy's ranked grasps are tried for reachability before giving up.
+MAX_REACHABILITY_TRIES = 20
+
+Record = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SceneJob:
+    """One (task, policy, scene) unit of work; picklable, so it can run anywhere."""
+
+    task: TaskConfig
+    policy: str
+    scene_index: int
+    backend: str = "auto"
+
+
+def objects_on_table(scene: Scene) -> list[str]:
+    """Object bodies still on the table (not removed, not fallen off)."""
+    return [b for b, T in scene.object_poses().items() if T[2, 3] > OFF_TABLE_Z]
+
+
+def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) -> list[Record]:
+    """Run every attempt of one scene for one policy; returns the attempt records."""
+    task = job.task
+    seed = task.protocol.seed + job.scene_index
+    policy = make_policy(job.policy)
+    scene = generate_scene(task, seed)
+    names = {o.body: o.name for o in scene.objects}
+    records: list[Record] = []
+    failures_in_row = 0
+    with Camera(scene, backend=job.backend, rgb=False) as camera:
+        for attempt in range(task.protocol.attempts_per_scene):
+            left = objects_on_table(scene)
+            if not left and task.protocol.stop_when_clear:
+                break
+            t0 = time.perf_counter()
+            obs = camera.capture(np.random.default_rng([seed, attempt, 0]))
+            t1 = time.perf_counter()
+            context = PlanContext(rng=np.random.default_rng([seed, attempt, 1]), scene=scene)
+            grasps = policy.plan(obs, context)
+            t2 = time.perf_counter()
+            result, chosen = _execute_best(scene, grasps)
+            t3 = time.perf_counter()
+            record: Record = {
+                "task": task.name,
+                "policy": job.policy,
+                "scene": job.scene_index,
+                "seed": seed,
+                "attempt": attempt,
+                "objects_in_scene": len(scene.objects),
+                "objects_before": len(left),
+                "candidates": len(grasps),
+                "grasp": None if chosen is None else [round(float(v), 6) for v in grasps[chosen].to_array()[0]],
+                "grasp_rank": chosen,
+                **result.to_dict(),
+                "grasped_name": names.get(result.grasped_object or ""),
+                "capture_s": round(t1 - t0, 4),
+                "plan_s": round(t2 - t1, 4),
+                "execute_s": round(t3 - t2, 4),
+                "duration_s": round(t3 - t0, 4),
+            }
+            if result.success and result.grasped_object is not None:
+                scene.remove_object(result.grasped_object)
+            # Back to the start pose with the fingers open, as the real robot does between tries.
+            scene.robot.set_configuration(scene.data, HOME_Q, width=MAX_WIDTH)
+            record["objects_after"] = len(objects_on_table(scene))
+            records.append(record)
+            if on_record is not None:
+                on_record(record)
+            failures_in_row = 0 if result.success else failures_in_row + 1
+            limit = task.protocol.max_consecutive_failures
+            if limit and failures_in_row >= limit:
+                break
+            if result.outcome is GraspOutcome.NO_GRASP and limit:
+                break
+    return records
+
+
+def _execute_best(scene: Scene, grasps) -> tuple[AttemptResult, int | None]:
+    """Execute the best-ranked grasp the arm can reach (unreachable ones do not move it)."""
+    if len(grasps) == 0:
+        return AttemptResult(GraspOutcome.NO_GRASP), None
+    result = None
+    for rank in range(min(len(grasps), MAX_REACHABILITY_TRIES)):
+        result = execute_grasp(scene, grasps[rank], ExecutorConfig())
+        if result.outcome is not GraspOutcome.UNREACHABLE:
+            return result, rank
+    assert result is not None
+    return AttemptResult(GraspOutcome.NO_GRASP, message=f"none of the top {MAX_REACHABILITY_TRIES} grasps is reachable"), None
+
+
+# --- the run ----------------------------------------------------------------------------------
+
+
+def _read_jsonl(path: Path) -> list[Record]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut off by a crash
+                continue
+    return out
+
+
+def _write_jsonl_atomic(path: Path, records: Iterable[Record]) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+def run_benchmark(
+    task: TaskConfig | str,
+    policies: Sequence[str],
+    out: Path,
+    workers: int = 1,
+    resume: bool = False,
+    ray_address: str | None = None,
+    scenes: int | None = None,
+    backend: str = "auto",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the task's protocol for every policy; write results, the report and plots."""
+    from tqdm import tqdm
+
+    task = load_task(task) if isinstance(task, str) else task
+    for name in policies:
+        make_policy(name)  # fail fast on an unknown name
+    n_scenes = scenes if scenes is not None else task.protocol.scenes
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path, done_path = out / "results.jsonl", out / "scenes_done.jsonl"
+    if not resume and (results_path.exists() or done_path.exists()):
+        raise NcdBenchError(f"{out} already holds results; pass --resume to continue, or use another --out")
+    done = {(d["policy"], d["scene"]) for d in _read_jsonl(done_path)}
+    kept = [r for r in _read_jsonl(results_path) if (r["policy"], r["scene"]) in done]
+    _write_jsonl_atomic(results_path, kept)  # drop attempts of scenes cut off mid-way
+    jobs = [
+        SceneJob(task, p, i, backend)
+        for p in policies
+        for i in range(n_scenes)
+        if (p, i) not in done
+    ]
+    object_set = resolve_object_set(task)
+    load_task_assets(task, progress=progress)  # build the cache once, before any worker starts
+    bar = tqdm(total=len(jobs), desc=f"{task.name} scenes", disable=not progress)
+    with results_path.open("a") as results_file, done_path.open("a") as done_file:
+
+        def write(record: Record) -> None:
+            results_file.write(json.dumps(record) + "\n")
+            results_file.flush()
+
+        def finish(job: SceneJob, records: list[Record]) -> None:
+            done_file.write(json.dumps({"policy": job.policy, "scene": job.scene_index, "attempts": len(records)}) + "\n")
+            done_file.flush()
+            bar.update(1)
+
+        if ray_address is not None:
+            for job, records in _run_ray(jobs, ray_address):
+                for r in records:
+                    write(r)
+                finish(job, records)
+        elif workers > 1:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(run_scene, job): job for job in jobs}
+                for fut in as_completed(futures):
+                    records = fut.result()
+                    for r in records:
+                        write(r)
+                    finish(futures[fut], records)
+        else:
+            for job in jobs:
+                records = run_scene(job, on_record=write)
+                finish(job, records)
+    bar.close()
+    records = _read_jsonl(results_path)
+    report = build_report(task, records, policies, object_set)
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    (out / "report.md").write_text(report_markdown(report))
+    plot_report(report, records, out)
+    return report
+
+
+def _run_ray(jobs: Sequence[SceneJob], address: str) -> Iterable[tuple[SceneJob, list[Record]]]:
+    try:
+        import ray
+    except ImportError as exc:
+        raise NcdBenchError("--ray needs Ray: pip install 'ncd-bench[ray]'") from exc
+    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
+             log_to_driver=False)
+    remote = ray.remote(run_scene)
+    pending = {remote.remote(job): job for job in jobs}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            yield pending.pop(ref), ray.get(ref)
+
+
+# --- reports ----------------------------------------------------------------------------------
+
+
+def _sorted(records: Iterable[Record]) -> list[Record]:
+    return sorted(records, key=lambda r: (r["policy"], r["scene"], r["attempt"]))
+
+
+def build_report(
+    task: TaskConfig, records: Sequence[Record], policies: Sequence[str], object_set: str
+) -> dict[str, Any]:
+    """Per-policy statistics of a run (``report.json``)."""
+    per_policy: dict[str, Any] = {}
+    for name in policies:
+        rs = _sorted(r for r in records if r["policy"] == name)
+        if not rs:
+            continue
+        summary = metrics.summarize_attempts(rs)
+        outcomes: dict[str, int] = {}
+        per_object: dict[str, list[int]] = {}
+        for r in rs:
+            outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+            if r.get("grasped_name"):
+                stats = per_object.setdefault(r["grasped_name"], [0, 0])
+                stats[0] += int(r["success"])
+                stats[1] += 1
+        summary.update(
+            outcomes=outcomes,
+            per_object_success={k: {"successes": v[0], "attempts": v[1]} for k, v in sorted(per_object.items())},
+            seconds_per_planning=float(np.mean([r["plan_s"] for r in rs])),
+            ci95=list(summary["ci95"]),
+        )
+        per_policy[name] = summary
+    return {
+        "task": task.name,
+        "object_set": object_set,
+        "protocol": {
+            "scenes": len({r["scene"] for r in records}),
+            "objects_per_scene": task.objects.count,
+            "attempts_per_scene": task.protocol.attempts_per_scene,
+        },
+        "paper_reference": {"success_rate": PAPER_REAL_ROBOT_SUCCESS, "source": "Lin et al., Sec. IV-F (real UR10 + 2F-85)"},
+        "policies": per_policy,
+    }
+
+
+def _pct(x: float) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    """The run as a table in the layout of the paper's real-robot experiment."""
+    p = report["protocol"]
+    lines = [
+        f"# {report['task']}: real-robot protocol in simulation",
+        "",
+        f"{p['scenes']} scenes x {p['objects_per_scene']} objects, up to {p['attempts_per_scene']} attempts per scene; "
+        f"object set: **{report['object_set']}**.",
+        "",
+        "| method | success rate | 95% CI | attempts | successes | collisions / attempt | attempts with collision | declutter rate | s / attempt |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in report["policies"].items():
+        lo, hi = s["ci95"]
+        lines.append(
+            f"| {name} | {_pct(s['success_rate'])} | {_pct(lo)}-{_pct(hi)} | {s['attempts']} | {s['successes']} | "
+            f"{s['collisions_per_attempt']:.2f} | {_pct(s['collision_attempt_rate'])} | {_pct(s['declutter_rate'])} | "
+            f"{s['seconds_per_attempt']:.2f} |"
+        )
+    ref = report["paper_reference"]
+    lines.append(f"| paper, NCD on the real robot (reference) | {_pct(ref['success_rate'])} | | 100 | 94 | | | | |")
+    lines += ["", "Outcomes per policy:", ""]
+    for name, s in report["policies"].items():
+        lines.append(f"- {name}: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items())))
+    return "\n".join(lines) + "\n"
+
+
+def plot_report(report: dict[str, Any], records: Sequence[Record], out: Path) -> None:
+    """``rates.png`` (success and collision rate per policy) and ``scenes.png`` (outcomes)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["policies"])
+    if not names:
+        return
+    succ = [report["policies"][n]["success_rate"] for n in names]
+    coll = [report["policies"][n]["collision_attempt_rate"] for n in names]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.2))
+    ax.bar(x - 0.2, succ, 0.4, label="success rate")
+    ax.bar(x + 0.2, coll, 0.4, label="attempts with a collision")
+    ax.axhline(PAPER_REAL_ROBOT_SUCCESS, color="k", ls="--", lw=1, label="paper (real robot)")
+    ax.set_xticks(x, names)
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(f"{report['task']} ({report['object_set']} objects)")
+    fig.tight_layout()
+    fig.savefig(out / "rates.png", dpi=120)
+    plt.close(fig)
+
+    codes = {o.value: i for i, o in enumerate(GraspOutcome)}
+    fig, axes = plt.subplots(1, len(names), figsize=(2.5 + 2.5 * len(names), 4), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        rs = [r for r in records if r["policy"] == name]
+        n_s = max(r["scene"] for r in rs) + 1
+        n_a = max(r["attempt"] for r in rs) + 1
+        grid = np.full((n_s, n_a), np.nan)
+        for r in rs:
+            grid[r["scene"], r["attempt"]] = codes[r["outcome"]]
+        ax.imshow(grid, cmap="tab10", vmin=0, vmax=9, aspect="auto")
+        ax.set_title(name)
+        ax.set_xlabel("attempt")
+        ax.set_ylabel("scene")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=plt.cm.tab10(i / 9)) for i in codes.values()]
+    fig.legend(handles, list(codes), loc="lower center", ncol=5, fontsize=7)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.savefig(out / "scenes.png", dpi=120)
+    plt.close(fig)
+
+
+def check_regression(report: dict[str, Any], baseline_path: Path, tolerance: float) -> list[str]:
+    """Messages for every policy whose success rate fell below baseline - tolerance."""
+    baseline = json.loads(Path(baseline_path).read_text())
+    problems = []
+    for name, base in baseline.get("policies", {}).items():
+        now = report["policies"].get(name)
+        if now is None:
+            problems.append(f"{name}: in the baseline but not in this run")
+        elif now["success_rate"] < base["success_rate"] - tolerance:
+            problems.append(
+                f"{name}: success rate {now['success_rate']:.3f} < baseline {base['success_rate']:.3f} - tolerance {tolerance}"
+            )
+    return problems

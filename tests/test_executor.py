@@ -1,0 +1,99 @@
+"""The executor: physics decides success, collisions and failure reasons."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ncd_bench.config import ObjectsConfig, PlacementConfig, load_task
+from ncd_bench.executor import GraspOutcome, execute_grasp
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.scene import Scene, generate_scene
+
+
+def _blocks_scene(positions: list[tuple[float, float]]) -> Scene:
+    """Upright 5 x 5 x 10 cm wooden blocks at the given (x, y), axis-aligned."""
+    task = load_task("smoke").replace(
+        objects=ObjectsConfig(set="procedural", names=("block_wood", "box_sugar")[: len(positions)],
+                              count=len(positions)),
+        placement=PlacementConfig(mode="packed", region=((-0.15, -0.15), (0.15, 0.15))),
+    )
+    scene = generate_scene(task, 0)
+    for obj, (x, y) in zip(scene.objects, positions):
+        half_height = scene.mesh_in_world(obj.body).extents[2] / 2
+        scene.set_object_pose(obj.body, (x, y, half_height + 0.002), settle=0.0)
+    first = scene.objects[0].body  # settle all together
+    scene.set_object_pose(first, scene.data.body(first).xpos.copy(), scene.data.body(first).xquat.copy(), settle=0.3)
+    return scene
+
+
+def _top_down(x: float, y: float, z: float, yaw: float, width: float, depth: float = 0.02) -> GraspBatch:
+    """Approach straight down; the closing axis at ``yaw`` in the table plane (phi = -yaw)."""
+    return GraspBatch.from_array(np.array([[x, y, z, 0.0, 0.0, -1.0, -yaw, width, depth]]))
+
+
+def test_known_good_grasp_on_isolated_block_succeeds() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    obj = scene.objects[0]
+    top = scene.mesh_in_world(obj.body).bounds[1, 2]
+    result = execute_grasp(scene, _top_down(obj.pos[0], obj.pos[1], top - 0.03, 0.0, 0.065))
+    assert result.outcome is GraspOutcome.SUCCESS, result.to_dict()
+    assert result.grasped_object == obj.body
+    assert result.lifted_height > 0.15
+    assert not result.collided
+
+
+def test_finger_driven_into_a_neighbour_counts_a_collision() -> None:
+    scene = _blocks_scene([(0.0, 0.0), (0.0, 0.2)])
+    a, b = scene.objects
+    mesh_a, mesh_b = scene.mesh_in_world(a.body), scene.mesh_in_world(b.body)
+    width = mesh_a.extents[1] + 0.015
+    # Put the neighbour's near face 2 mm inside the right finger's path (y in [w/2, w/2 + 1 cm]).
+    y_b = a.pos[1] + width / 2 + 0.002 + (b.pos[1] - mesh_b.bounds[0, 1])
+    scene.set_object_pose(b.body, (a.pos[0], y_b, b.pos[2]), b.quat)
+    top = mesh_a.bounds[1, 2]
+    result = execute_grasp(scene, _top_down(a.pos[0], a.pos[1], top - 0.03, 0.0, width))
+    assert result.collided, result.to_dict()
+    assert any(e.other_body == b.body for e in result.collisions)
+
+
+def test_palm_into_the_table_counts_a_collision() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    # A grasp 5 cm beside the block whose fingertips would go 2 cm into the table.
+    result = execute_grasp(scene, _top_down(0.1, 0.1, 0.0, 0.0, 0.05, depth=0.02))
+    assert result.collided
+    assert any(e.other_body == "world" for e in result.collisions)
+
+
+def test_closing_on_air_is_empty() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    result = execute_grasp(scene, _top_down(0.12, -0.1, 0.08, 0.0, 0.05))
+    assert result.outcome is GraspOutcome.EMPTY
+    assert not result.success and not result.collided
+
+
+def test_unreachable_grasp_does_not_move_the_robot() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    q_before = scene.robot.arm_q(scene.data)
+    result = execute_grasp(scene, _top_down(1.5, 0.0, 0.1, 0.0, 0.05))
+    assert result.outcome is GraspOutcome.UNREACHABLE
+    np.testing.assert_array_equal(scene.robot.arm_q(scene.data), q_before)
+
+
+def test_same_scene_and_grasp_give_the_same_outcome() -> None:
+    outcomes = []
+    for _ in range(2):
+        scene = _blocks_scene([(0.0, 0.0)])
+        obj = scene.objects[0]
+        top = scene.mesh_in_world(obj.body).bounds[1, 2]
+        r = execute_grasp(scene, _top_down(obj.pos[0], obj.pos[1], top - 0.03, math.pi / 2, 0.065))
+        outcomes.append((r.outcome, round(r.lifted_height, 9), r.sim_time))
+    assert outcomes[0] == outcomes[1]
+
+
+def test_empty_batch_is_an_error() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    with pytest.raises(Exception, match="empty"):
+        execute_grasp(scene, GraspBatch.from_array(np.zeros((0, 9))))
