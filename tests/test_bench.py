@@ -1,0 +1,97 @@
+"""The benchmark runner: results as they come, resume without loss or duplicates, determinism."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ncd_bench.bench import check_regression, run_benchmark
+from ncd_bench.cli import main
+from ncd_bench.exceptions import NcdBenchError
+
+TIMING_KEYS = {"capture_s", "plan_s", "execute_s", "duration_s", "wall_time"}
+
+
+def _strip(records: list[dict]) -> list[dict]:
+    return sorted(
+        ({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in records),
+        key=lambda r: (r["policy"], r["scene"], r["attempt"]),
+    )
+
+
+def _results(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines() if line]
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bench") / "run"
+    run_benchmark("smoke", ["antipodal"], out, progress=False)
+    return out
+
+
+def test_run_writes_results_report_and_plots(reference_run: Path) -> None:
+    records = _results(reference_run)
+    assert 1 <= len(records) <= 4  # 2 scenes x at most 2 attempts
+    assert {r["scene"] for r in records} == {0, 1}
+    report = json.loads((reference_run / "report.json").read_text())
+    stats = report["policies"]["antipodal"]
+    for key in ("success_rate", "attempts", "successes", "collisions_per_attempt",
+                "collision_attempt_rate", "declutter_rate", "ci95", "seconds_per_attempt"):
+        assert key in stats
+    assert stats["attempts"] == len(records)
+    assert report["object_set"] == "procedural"
+    md = (reference_run / "report.md").read_text()
+    assert "| antipodal |" in md and "paper" in md and "procedural" in md
+    assert (reference_run / "rates.png").stat().st_size > 0
+    assert (reference_run / "scenes.png").stat().st_size > 0
+
+
+def test_same_task_and_seed_give_the_same_results(reference_run: Path, tmp_path: Path) -> None:
+    run_benchmark("smoke", ["antipodal"], tmp_path / "again", progress=False)
+    assert _strip(_results(tmp_path / "again")) == _strip(_results(reference_run))
+
+
+def test_existing_results_need_resume(reference_run: Path) -> None:
+    with pytest.raises(NcdBenchError, match="--resume"):
+        run_benchmark("smoke", ["antipodal"], reference_run, progress=False)
+
+
+def test_resume_after_a_crash_loses_nothing_and_duplicates_nothing(reference_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "crashed"
+    out.mkdir()
+    full = _results(reference_run)
+    # A run killed during scene 1: scene 0 finished, scene 1 has one attempt (and a torn line).
+    scene0 = [r for r in full if r["scene"] == 0]
+    partial = scene0 + [r for r in full if r["scene"] == 1][:1]
+    (out / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in partial) + '{"policy": "anti')
+    (out / "scenes_done.jsonl").write_text(json.dumps({"policy": "antipodal", "scene": 0, "attempts": len(scene0)}) + "\n")
+    run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
+    resumed = _results(out)
+    keys = [(r["policy"], r["scene"], r["attempt"]) for r in resumed]
+    assert len(keys) == len(set(keys))
+    assert _strip(resumed) == _strip(full)
+
+
+def test_regression_check_flags_a_drop(reference_run: Path, tmp_path: Path) -> None:
+    report = json.loads((reference_run / "report.json").read_text())
+    rate = report["policies"]["antipodal"]["success_rate"]
+    baseline = tmp_path / "baseline.json"
+    baseline.write_text(json.dumps({"policies": {"antipodal": {"success_rate": rate + 0.5}}}))
+    assert check_regression(report, baseline, tolerance=0.05)
+    baseline.write_text(json.dumps({"policies": {"antipodal": {"success_rate": rate}}}))
+    assert check_regression(report, baseline, tolerance=0.05) == []
+
+
+def test_unknown_policy_is_a_clear_cli_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["bench", "smoke", "--policy", "nope", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown policy 'nope'" in err and "antipodal" in err
+
+
+def test_ray_run_equals_local_run(reference_run: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'ncd-bench[ray]')")
+    run_benchmark("smoke", ["antipodal"], tmp_path / "ray", ray_address="local", progress=False)
+    assert _strip(_results(tmp_path / "ray")) == _strip(_results(reference_run))
