@@ -1,0 +1,326 @@
+"""Tests for ncd_bench.collision: the exact GSR collision function C(P, G)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ncd_bench.collision import (
+    empty_grasps,
+    grasp_collides,
+    grasp_collisions,
+    grasp_collisions_torch,
+    gsr_counts,
+    gsr_counts_torch,
+)
+from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
+from ncd_bench.gripper import ROBOTIQ_2F85, GripperSpec
+
+S = ROBOTIQ_2F85
+RNG_SEED = 1234
+
+
+# --- scene helpers ---------------------------------------------------------------------------
+
+
+def table_points(
+    rng: np.random.Generator, n: int = 4000, half: float = 0.3, z: float = 0.0
+) -> np.ndarray:
+    """Uniform points on the square table ``|x|, |y| <= half`` at height z."""
+    return np.column_stack([rng.uniform(-half, half, (n, 2)), np.full(n, z)])
+
+
+def cylinder_points(
+    rng: np.random.Generator,
+    radius: float,
+    height: float,
+    n: int = 3000,
+    xy: tuple[float, float] = (0, 0),
+) -> np.ndarray:
+    """Points on the side and top of an upright cylinder standing on z = 0."""
+    n_top = n // 5
+    t = rng.uniform(0, 2 * np.pi, n - n_top)
+    side = np.column_stack(
+        [radius * np.cos(t), radius * np.sin(t), rng.uniform(0, height, n - n_top)]
+    )
+    t2, r2 = rng.uniform(0, 2 * np.pi, n_top), radius * np.sqrt(rng.uniform(0, 1, n_top))
+    top = np.column_stack([r2 * np.cos(t2), r2 * np.sin(t2), np.full(n_top, height)])
+    return np.concatenate([side, top]) + [xy[0], xy[1], 0.0]
+
+
+def box_points(
+    rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, n: int = 3000
+) -> np.ndarray:
+    """Points on the six faces of an axis-aligned box, uniform by area."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    size = hi - lo
+    faces = [(axis, side) for axis in range(3) for side in (0, 1)]
+    areas = np.array([np.prod(np.delete(size, axis)) for axis, _ in faces])
+    counts = rng.multinomial(n, areas / areas.sum())
+    out = []
+    for (axis, side), k in zip(faces, counts, strict=True):
+        p = lo + rng.uniform(0, 1, (k, 3)) * size
+        p[:, axis] = hi[axis] if side else lo[axis]
+        out.append(p)
+    return np.concatenate(out)
+
+
+def grasp(
+    center: list[float], approach: list[float], angle: float, width: float, depth: float
+) -> GraspBatch:
+    return GraspBatch.from_array([[*center, *approach, angle, width, depth]])
+
+
+def brute_force(
+    points: np.ndarray, grasps: GraspBatch, spec: GripperSpec = S
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reference counts from the explicit GSR boxes (independent of the fast kernel)."""
+    left, right = grasps.finger_boxes(spec)
+    inside = (
+        left.contains(points)
+        | right.contains(points)
+        | grasps.palm_boxes(spec).contains(points)
+        | grasps.approach_boxes(spec).contains(points)
+    )
+    return inside.sum(axis=1), grasps.closing_boxes(spec).contains(points).sum(axis=1)
+
+
+def random_scene(seed: int, n_points: int, m: int) -> tuple[np.ndarray, GraspBatch]:
+    """Random clutter-like points (table + boxes) and random grasps around them."""
+    rng = np.random.default_rng(seed)
+    pts = [table_points(rng, n_points // 2, half=0.25)]
+    for _ in range(4):
+        lo = np.append(rng.uniform(-0.2, 0.15, 2), 0.0)
+        pts.append(box_points(rng, lo, lo + rng.uniform(0.03, 0.1, 3), n_points // 8))
+    points = np.concatenate(pts)
+    v = rng.normal(size=(m, 3))
+    v[:, 2] = -np.abs(v[:, 2])  # mostly from above
+    a = np.column_stack(
+        [
+            points[rng.integers(0, len(points), m)] + rng.normal(0, 0.02, (m, 3)),
+            v,
+            rng.uniform(-np.pi, np.pi, m),
+            rng.uniform(0.0, S.max_width, m),
+            rng.uniform(0.01, 0.04, m),
+        ]
+    )
+    return points, GraspBatch.from_array(a)
+
+
+# --- scenario tests --------------------------------------------------------------------------
+
+
+def test_cylinder_side_grasp_is_free_and_not_empty() -> None:
+    """A 5 cm cylinder grasped from the side at width 0.07: nothing in the GSR, full between."""
+    rng = np.random.default_rng(RNG_SEED)
+    points = np.concatenate([cylinder_points(rng, radius=0.025, height=0.12), table_points(rng)])
+    g = grasp([0, 0, 0.06], [1, 0, 0], 0.0, 0.07, 0.02)  # closing axis = world y
+    counts = gsr_counts(points, g)
+    assert counts.collisions[0] == 0
+    assert counts.closing[0] > 100
+    assert not grasp_collides(points, g)[0]
+    assert not empty_grasps(points, g)[0]
+    # The same grasp closed to 4 cm puts the fingers inside the cylinder.
+    assert grasp_collides(points, grasp([0, 0, 0.06], [1, 0, 0], 0.0, 0.04, 0.02))[0]
+    # Top-down on the same cylinder, fingers 3 cm down its side: still free of the table.
+    top = grasp([0, 0, 0.12 - 0.01], [0, 0, -1], 0.0, 0.07, 0.02)
+    assert grasp_collisions(points, top)[0] == 0
+
+
+def test_finger_through_box_collides() -> None:
+    rng = np.random.default_rng(RNG_SEED)
+    box = box_points(rng, [0.0, 0.02, 0.0], [0.1, 0.1, 0.1])  # face at y = 0.02
+    # Width 0.06 puts the right finger (+y) at y in [0.03, 0.04]: inside the box volume,
+    # crossing its faces at x = 0 (front) only if the finger spans it: x in [d - L, d].
+    g = grasp([0.01, 0.0, 0.05], [1, 0, 0], 0.0, 0.06, 0.02)
+    n = grasp_collisions(box, g)[0]
+    assert n > 0
+    assert n == brute_force(box, g)[0][0]
+    # Move the grasp 8 cm away along -y: fingers clear of the box, the GSR is empty.
+    assert grasp_collisions(box, grasp([0.01, -0.08, 0.05], [1, 0, 0], 0.0, 0.06, 0.02))[0] == 0
+
+
+def test_palm_hits_table_edge() -> None:
+    """Pinching the table's edge too deep: the fingers pass above/below, the palm hits the edge."""
+    rng = np.random.default_rng(RNG_SEED)
+    points = table_points(rng, n=20000)  # |x|, |y| <= 0.3 at z = 0; edge x = -0.3 faces -x
+    d = 0.02
+
+    def pinch(x_center: float) -> GraspBatch:
+        # Approach +x towards the edge, closing axis vertical (phi = pi/2 -> y = world z),
+        # centre 1 mm above the table: the table passes between the fingers.
+        return grasp([x_center, 0.0, 0.001], [1, 0, 0], np.pi / 2, 0.05, d)
+
+    palm_x = S.finger_length - d + S.base_depth / 2  # palm centre this far behind the centre
+    hit = pinch(-0.3 + palm_x)  # the edge lies in the palm volume
+    n = grasp_collisions(points, hit)[0]
+    assert n > 0
+    assert n == brute_force(points, hit)[0][0]
+    assert n == hit.palm_boxes().contains(points).sum()  # only the palm is hit
+    # Edge between the fingers, palm still in front of it: no collision, and not empty.
+    shallow = pinch(-0.3 + (S.finger_length - d) / 2)
+    assert grasp_collisions(points, shallow)[0] == 0
+    assert not empty_grasps(points, shallow)[0]
+
+
+def test_top_down_palm_and_fingers_hit_table() -> None:
+    rng = np.random.default_rng(RNG_SEED)
+    points = table_points(rng)
+    # Top-down with the fingertips 5 mm above the table: free. Lower the grasp 3 cm: the
+    # fingers and then the palm enter the table.
+    free = grasp([0, 0, 0.02 + 0.005], [0, 0, -1], 0.3, 0.06, 0.02)
+    assert grasp_collisions(points, free)[0] == 0
+    low = grasp([0, 0, 0.02 - S.finger_length - 0.005], [0, 0, -1], 0.3, 0.06, 0.02)
+    assert grasp_collisions(points, low)[0] > 0
+    assert low.palm_boxes().contains(points).sum() > 0
+
+
+def test_approach_volume_hit() -> None:
+    """A shelf above a top-down grasp blocks the straight approach from the pre-grasp pose."""
+    rng = np.random.default_rng(RNG_SEED)
+    obj = cylinder_points(rng, 0.025, 0.1)
+    g = grasp([0, 0, 0.09], [0, 0, -1], 0.0, 0.07, 0.02)
+    assert grasp_collisions(obj, g)[0] == 0
+    tip_z = 0.09 - 0.02
+    shelf_z = tip_z + S.finger_length + S.base_depth + S.approach_distance / 2
+    shelf = table_points(rng, 3000, half=0.1, z=shelf_z)
+    assert grasp_collisions(np.concatenate([obj, shelf]), g)[0] > 0
+    assert g.approach_boxes().contains(shelf).sum() == grasp_collisions(shelf, g)[0]
+    # A shelf beyond the pre-grasp stand-off does not count.
+    high = table_points(rng, 3000, half=0.1, z=shelf_z + S.approach_distance)
+    assert grasp_collisions(np.concatenate([obj, high]), g)[0] == 0
+
+
+def test_empty_grasp_detection() -> None:
+    rng = np.random.default_rng(RNG_SEED)
+    points = cylinder_points(rng, 0.025, 0.1)
+    g = GraspBatch.concatenate(
+        [
+            grasp([0, 0, 0.05], [1, 0, 0], 0.0, 0.07, 0.02),  # around the cylinder
+            grasp([0.3, 0.3, 0.05], [1, 0, 0], 0.0, 0.07, 0.02),  # in the air
+        ]
+    )
+    np.testing.assert_array_equal(empty_grasps(points, g), [False, True])
+    closing = gsr_counts(points, g).closing
+    assert closing[1] == 0
+    np.testing.assert_array_equal(
+        empty_grasps(points, g, min_points=int(closing[0]) + 1), [True, True]
+    )
+
+
+def test_threshold_semantics() -> None:
+    points, grasps = random_scene(3, 2000, 50)
+    n = grasp_collisions(points, grasps)
+    assert (n == 0).any() and (n > 5).any()
+    np.testing.assert_array_equal(grasp_collides(points, grasps), n > 0)
+    np.testing.assert_array_equal(grasp_collides(points, grasps, threshold=5), n > 5)
+
+
+# --- exactness: all paths equal a brute-force reference ---------------------------------------
+
+
+@pytest.mark.parametrize(("seed", "n_points", "m"), [(0, 2500, 200), (1, 5000, 100), (2, 500, 40)])
+def test_paths_equal_brute_force(seed: int, n_points: int, m: int) -> None:
+    points, grasps = random_scene(seed, n_points, m)
+    ref_gsr, ref_closing = brute_force(points, grasps)
+    assert ref_gsr.sum() > 0 and ref_closing.sum() > 0  # the scene exercises both regions
+    for method in ("culled", "dense", "auto"):
+        counts = gsr_counts(points, grasps, method=method)
+        np.testing.assert_array_equal(counts.collisions, ref_gsr, err_msg=method)
+        np.testing.assert_array_equal(counts.closing, ref_closing, err_msg=method)
+    t_points, t_grasps = torch.from_numpy(points), torch.from_numpy(grasps.to_array())
+    for method in ("culled", "dense"):
+        coll, clos = gsr_counts_torch(t_points, t_grasps, method=method)
+        assert coll.dtype == torch.int64
+        np.testing.assert_array_equal(coll.numpy(), ref_gsr, err_msg=method)
+        np.testing.assert_array_equal(clos.numpy(), ref_closing, err_msg=method)
+    np.testing.assert_array_equal(grasp_collisions_torch(t_points, t_grasps).numpy(), ref_gsr)
+
+
+def test_dense_grasp_clusters_and_long_candidate_lists() -> None:
+    """Many grasps at one spot (full 32-grasp tiles, > 1024 candidates per tile)."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.1, 0.1, (8000, 3))
+    a = np.column_stack(
+        [
+            rng.normal(0, 0.01, (200, 3)),
+            rng.normal(size=(200, 3)),
+            rng.uniform(-np.pi, np.pi, 200),
+            rng.uniform(0, 0.085, 200),
+            rng.uniform(0.01, 0.04, 200),
+        ]
+    )
+    grasps = GraspBatch.from_array(a)
+    ref = brute_force(points, grasps)
+    counts = gsr_counts(points, grasps, method="culled")
+    np.testing.assert_array_equal(counts.collisions, ref[0])
+    np.testing.assert_array_equal(counts.closing, ref[1])
+
+
+def test_torch_float32_inputs_and_custom_spec() -> None:
+    points, grasps = random_scene(4, 1500, 60)
+    spec = GripperSpec(finger_width=0.015, height=0.03, approach_distance=0.05)
+    ref = brute_force(
+        points.astype(np.float32).astype(np.float64),
+        GraspBatch.from_array(grasps.to_array().astype(np.float32)),
+        spec,
+    )
+    coll, clos = gsr_counts_torch(
+        torch.from_numpy(points).float(), torch.from_numpy(grasps.to_array()).float(), spec
+    )
+    np.testing.assert_array_equal(coll.numpy(), ref[0])
+    np.testing.assert_array_equal(clos.numpy(), ref[1])
+
+
+def test_rotations_used_by_collision_follow_the_convention() -> None:
+    """A grasp built from a rotation matrix tests the region in that frame."""
+    r = approach_angle_to_rotation([0.0, 0.6, -0.8], 1.1)
+    g = GraspBatch.from_rotations([[0.0, 0.0, 0.1]], r[None], [0.05], [0.02])
+    local = np.array(
+        [[0.02 - 0.01, 0.03, 0.0], [0.0, 0.0, 0.0], [-0.1, 0.0, 0.0], [-0.1, 0.0, 0.011]]
+    )
+    world = local @ r.T + [0.0, 0.0, 0.1]
+    # In the right finger, in the closing region, in the sweep, above the slab.
+    np.testing.assert_array_equal(
+        [grasp_collisions(world[i : i + 1], g)[0] for i in range(4)], [1, 0, 1, 0]
+    )
+    assert gsr_counts(world, g).closing[0] == 1
+
+
+# --- input validation ------------------------------------------------------------------------
+
+
+def test_bad_inputs_raise() -> None:
+    g = grasp([0, 0, 0], [1, 0, 0], 0.0, 0.05, 0.02)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        grasp_collisions(np.zeros((5, 2)), g)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        grasp_collisions(np.zeros(3), g)
+    bad = np.zeros((4, 3))
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        grasp_collisions(bad, g)
+    with pytest.raises(ValueError):
+        grasp_collisions(np.zeros((4, 3)), np.zeros((2, 8)))
+    with pytest.raises(ValueError, match="method"):
+        gsr_counts(np.zeros((4, 3)), g, method="fast")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="NaN"):
+        grasp_collisions_torch(torch.full((3, 3), float("nan")), torch.from_numpy(g.to_array()))
+    with pytest.raises(ValueError, match="grasps_array"):
+        grasp_collisions_torch(torch.zeros(3, 3), torch.zeros(2, 8))
+    with pytest.raises(ValueError):
+        grasp_collisions_torch(torch.zeros(3, 3), torch.zeros(1, 9))  # zero-length v
+
+
+def test_empty_inputs() -> None:
+    g = grasp([0, 0, 0], [1, 0, 0], 0.0, 0.05, 0.02)
+    np.testing.assert_array_equal(grasp_collisions(np.zeros((0, 3)), g), [0])
+    assert grasp_collisions(np.zeros((10, 3)), GraspBatch.from_array(np.zeros((0, 9)))).shape == (
+        0,
+    )
+    assert grasp_collisions_torch(torch.zeros(0, 3), torch.from_numpy(g.to_array())).tolist() == [0]
+    # Plain (M, 9) arrays are accepted as well as GraspBatch.
+    np.testing.assert_array_equal(
+        grasp_collisions(np.zeros((1, 3)), g.to_array()), grasp_collisions(np.zeros((1, 3)), g)
+    )
