@@ -19,3 +19,7 @@ import os as _os
 # so pick EGL unless the user chose a platform. Must happen before mujoco is imported.
 if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
     _os.environ["MUJOCO_GL"] = "egl"
+
+from ncd_bench.envs import register_envs as _register_envs  # noqa: E402
+
+_register_envs()

@@ -1,0 +1,227 @@
+"""``NCDGrasp-v0``: clutter grasping with a UR10 + 2F-85 as a Gymnasium environment."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ncd_bench.bench import objects_on_table
+from ncd_bench.config import TaskConfig, load_task
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.executor import ExecutorConfig, execute_grasp
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
+from ncd_bench.perception import Camera, Observation, colorize_depth
+from ncd_bench.robot import HOME_Q, WRIST_CAMERA_NAME
+from ncd_bench.scene import Scene, generate_scene, load_task_assets
+
+
+class NCDGraspEnv(gym.Env):
+    """Grasp objects one at a time out of a clutter pile, from fused wrist-camera depth.
+
+    Each step is one grasp attempt: the agent picks a grasp G = (x, v, phi, w, d), the UR10 +
+    2F-85 executes it with physics (pre-grasp, straight approach, close, lift 0.2 m, hold 1 s), a
+    successfully lifted object is removed, and the scene is re-imaged.
+
+    ## Action Space
+    ``Box(9,)`` float32, the grasp G of the paper's eq. 1 in the world frame (table top z = 0):
+
+    | index | meaning | unit | bounds |
+    |---|---|---|---|
+    | 0-2 | grasp centre x, y, z (midway between the pads) | m | the camera workspace |
+    | 3-5 | approach vector v (normalized by the env) | - | [-1, 1] |
+    | 6 | in-plane rotation phi (see ``ncd_bench.grasp``) | rad | [-pi, pi] |
+    | 7 | opening width w | m | [0, 0.085] |
+    | 8 | depth d (fingertips at +d along v) | m | [0, 0.05] |
+
+    A zero-length approach vector or a NaN/inf entry raises ``ValueError``.
+
+    ## Observation Space
+    ``Dict``:
+
+    | key | shape | dtype | meaning |
+    |---|---|---|---|
+    | ``points`` | (max_points, 3) | float32 | fused cloud, world frame [m], zero-padded |
+    | ``normals`` | (max_points, 3) | float32 | outward unit normals, zero-padded |
+    | ``mask`` | (max_points,) | int8 | 1 where ``points`` holds a real point |
+    | ``depth`` | (views, H, W) | float32 | z-depth per view [m], 0 = no return |
+    | ``intrinsics`` | (4,) | float32 | fx, fy, cx, cy [px] |
+    | ``T_world_camera`` | (views, 4, 4) | float32 | camera poses, OpenCV convention |
+
+    When the fused cloud has more than ``max_points`` points, a seeded random subset is kept.
+
+    ## Rewards
+    1 for a successful grasp, else 0, minus ``collision_penalty`` when the attempt collided
+    (default 0). The terms are in ``info`` (``reward_success``, ``reward_collision``).
+
+    ## Starting State
+    A scene of the task (``objects.count`` objects settled on the table), seeded by ``reset``'s
+    seed: scene ``seed`` of the task, so the same seed gives the same scene.
+
+    ## Episode End
+    ``terminated`` when the table is clear; ``truncated`` after ``max_attempts`` attempts
+    (default: the task's ``protocol.attempts_per_scene``).
+
+    ## Info
+    ``success`` (bool), ``outcome`` and ``reason`` (strings, see ``GraspOutcome``),
+    ``collisions`` (int, collision events), ``collided`` (bool), ``grasped_object`` (object name
+    or None), ``objects_left`` (int), ``attempt`` (int), ``reward_success``, ``reward_collision``.
+
+    ## Arguments
+    ``task`` (name or path of a task YAML, or a ``TaskConfig``), ``render_mode``
+    (``rgb_array`` or ``depth_array``), ``max_points`` (int), ``collision_penalty`` (float),
+    ``max_attempts`` (int or None), ``backend`` (renderer: auto, egl, osmesa, raycast).
+
+    ## Version History
+    - v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        task: str | TaskConfig = "smoke",
+        render_mode: str | None = None,
+        max_points: int = 20000,
+        collision_penalty: float = 0.0,
+        max_attempts: int | None = None,
+        backend: str = "auto",
+    ) -> None:
+        self.task = load_task(task) if isinstance(task, str) else task
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise NcdBenchError(
+                f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}"
+            )
+        self.render_mode = render_mode
+        self.max_points = int(max_points)
+        self.collision_penalty = float(collision_penalty)
+        self.max_attempts = max_attempts or self.task.protocol.attempts_per_scene
+        self.backend = backend
+        self._pool = load_task_assets(self.task)
+        self._scene: Scene | None = None
+        self._camera: Camera | None = None
+        self._obs: Observation | None = None
+        self._attempt = 0
+        self._seed = 0
+
+        from ncd_bench.camera import intrinsics_preset
+
+        intr = intrinsics_preset(self.task.camera.intrinsics)
+        views = self.task.camera.views
+        (x0, y0, z0), (x1, y1, z1) = self.task.camera.workspace
+        low = np.array([x0, y0, z0, -1, -1, -1, -np.pi, 0.0, 0.0], dtype=np.float32)
+        high = np.array([x1, y1, z1, 1, 1, 1, np.pi, MAX_WIDTH, max(DEPTH_RANGE[1], 0.05)], dtype=np.float32)
+        self.action_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        big = np.float32(10.0)
+        self.observation_space = spaces.Dict(
+            {
+                "points": spaces.Box(-big, big, (self.max_points, 3), np.float32),
+                "normals": spaces.Box(-1.0, 1.0, (self.max_points, 3), np.float32),
+                "mask": spaces.Box(0, 1, (self.max_points,), np.int8),
+                "depth": spaces.Box(0.0, np.float32(intr.max_depth), (views, intr.height, intr.width), np.float32),
+                "intrinsics": spaces.Box(0.0, np.float32(1e4), (4,), np.float32),
+                "T_world_camera": spaces.Box(-big, big, (views, 4, 4), np.float32),
+            }
+        )
+
+    # --- gymnasium API -----------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed = int(seed)
+        else:
+            self._seed = int(self.np_random.integers(0, 2**31 - 1))
+        self._close_camera()
+        self._scene = generate_scene(self.task, self._seed, self._pool)
+        self._camera = Camera(self._scene, backend=self.backend, rgb=self.render_mode == "rgb_array")
+        self._attempt = 0
+        obs = self._capture()
+        return obs, {"objects_left": len(objects_on_table(self._scene)), "seed": self._seed}
+
+    def step(self, action: np.ndarray):
+        if self._scene is None:
+            raise NcdBenchError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (9,):
+            raise ValueError(f"action must have 9 entries (x, v, phi, w, d), got shape {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action contains NaN or inf: {a.tolist()}")
+        if np.linalg.norm(a[3:6]) < 1e-9:
+            raise ValueError("action's approach vector v (entries 3-5) has zero length")
+        a[7] = np.clip(a[7], 0.0, MAX_WIDTH)
+        a[8] = np.clip(a[8], 0.0, self.action_space.high[8])
+        result = execute_grasp(self._scene, GraspBatch.from_array(a[None]), ExecutorConfig())
+        names = {o.body: o.name for o in self._scene.objects}
+        if result.success and result.grasped_object is not None:
+            self._scene.remove_object(result.grasped_object)
+        self._scene.robot.set_configuration(self._scene.data, HOME_Q, width=MAX_WIDTH)
+        self._attempt += 1
+        left = len(objects_on_table(self._scene))
+        r_success = 1.0 if result.success else 0.0
+        r_collision = -self.collision_penalty if result.collided else 0.0
+        obs = self._capture()
+        info = {
+            "success": result.success,
+            "outcome": result.outcome.value,
+            "reason": result.outcome.reason,  # type: ignore[attr-defined]
+            "collisions": len(result.collisions),
+            "collided": result.collided,
+            "grasped_object": names.get(result.grasped_object or ""),
+            "objects_left": left,
+            "attempt": self._attempt,
+            "reward_success": r_success,
+            "reward_collision": r_collision,
+        }
+        terminated = left == 0
+        truncated = not terminated and self._attempt >= self.max_attempts
+        return obs, r_success + r_collision, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None or self._obs is None:
+            return None
+        view = self._obs.views[0]
+        if self.render_mode == "depth_array":
+            return view.depth.copy()
+        if view.rgb is None:
+            return colorize_depth(view.depth, self._obs.intrinsics)
+        return view.rgb.copy()
+
+    def close(self) -> None:
+        self._close_camera()
+        self._scene = None
+
+    # --- helpers -----------------------------------------------------------------------------
+    def _close_camera(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+
+    def _capture(self) -> dict[str, np.ndarray]:
+        assert self._camera is not None
+        rng = np.random.default_rng([self._seed, self._attempt])
+        obs = self._camera.capture(rng)
+        self._obs = obs
+        pts, nrm = obs.cloud.points, obs.cloud.normals
+        n = len(pts)
+        if n > self.max_points:
+            keep = np.sort(rng.choice(n, self.max_points, replace=False))
+            pts, nrm, n = pts[keep], nrm[keep], self.max_points
+        points = np.zeros((self.max_points, 3), np.float32)
+        normals = np.zeros((self.max_points, 3), np.float32)
+        mask = np.zeros(self.max_points, np.int8)
+        points[:n], normals[:n], mask[:n] = pts, np.clip(nrm, -1, 1), 1
+        intr = obs.intrinsics
+        return {
+            "points": points,
+            "normals": normals,
+            "mask": mask,
+            "depth": np.stack([np.clip(v.depth, 0, intr.max_depth) for v in obs.views]).astype(np.float32),
+            "intrinsics": np.array([intr.fx, intr.fy, intr.cx, intr.cy], np.float32),
+            "T_world_camera": np.stack([v.T_world_camera for v in obs.views]).astype(np.float32),
+        }
+
+
+__all__ = ["NCDGraspEnv", "WRIST_CAMERA_NAME"]

@@ -1,0 +1,90 @@
+"""NCDGrasp-v0 follows the Gymnasium API: check_env, seeding, vector envs, clear errors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import ncd_bench  # noqa: F401  (registers NCDGrasp-v0)
+from ncd_bench.envs.ncd_grasp import NCDGraspEnv
+
+KW = {"task": "smoke", "max_points": 4000}
+
+
+def test_make_and_check_env() -> None:
+    env = gym.make("NCDGrasp-v0", **KW)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_reset_with_the_same_seed_is_reproducible() -> None:
+    env = NCDGraspEnv(**KW)
+    a, _ = env.reset(seed=3)
+    b, _ = env.reset(seed=3)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    c, _ = env.reset(seed=4)
+    assert not np.array_equal(a["points"], c["points"])
+    env.close()
+
+
+def test_a_step_reports_the_outcome_in_info() -> None:
+    env = NCDGraspEnv(**KW)
+    obs, info = env.reset(seed=0)
+    assert obs["mask"].sum() > 100 and info["objects_left"] == 3
+    # Straight down onto the highest observed point.
+    pts = obs["points"][obs["mask"] == 1]
+    top = pts[np.argmax(pts[:, 2])]
+    action = np.array([*top[:2], top[2] - 0.01, 0, 0, -1, 0.0, 0.08, 0.02], dtype=np.float32)
+    obs, reward, terminated, truncated, info = env.step(action)
+    for key in ("success", "outcome", "reason", "collisions", "grasped_object", "objects_left"):
+        assert key in info
+    assert reward == float(info["success"])
+    assert obs["depth"].shape == env.observation_space["depth"].shape
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        ([0, 0, 0.05, 0, 0, 0, 0, 0.05, 0.02], "zero length"),
+        ([0, 0, np.nan, 0, 0, -1, 0, 0.05, 0.02], "NaN"),
+        ([0, 0, 0.05], "9 entries"),
+    ],
+)
+def test_bad_actions_raise(action, message) -> None:
+    env = NCDGraspEnv(**KW)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(np.array(action, dtype=np.float32))
+    env.close()
+
+
+@pytest.mark.parametrize("mode, ndim", [("rgb_array", 3), ("depth_array", 2)])
+def test_render_modes(mode: str, ndim: int) -> None:
+    env = NCDGraspEnv(render_mode=mode, **KW)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame is not None and frame.ndim == ndim and frame.shape[:2] == (480, 640)
+    env.close()
+
+
+def test_sync_vector_env() -> None:
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make("NCDGrasp-v0", **KW) for _ in range(2)])
+    obs, _ = envs.reset(seed=[0, 1])
+    assert obs["points"].shape == (2, 4000, 3)
+    envs.close()
+
+
+@pytest.mark.slow
+def test_async_vector_env() -> None:
+    # "spawn": a forked child inherits the parent's EGL state and hangs; spawned ones start clean.
+    envs = gym.vector.AsyncVectorEnv(
+        # "ncd_bench:" makes Gymnasium import the package (and so register the env) in the child.
+        [lambda: gym.make("ncd_bench:NCDGrasp-v0", **KW) for _ in range(2)], context="spawn"
+    )
+    obs, _ = envs.reset(seed=[0, 1])
+    assert obs["points"].shape == (2, 4000, 3)
+    envs.close()
