@@ -1,6 +1,6 @@
 """Print the simulated world's figures (scene generation, depth render, fusion, asset import).
 
-    python bench/bench_world.py [--task real_robot_table] [--scenes 5]
+python bench/bench_world.py [--task real_robot_table] [--scenes 5]
 """
 
 from __future__ import annotations

@@ -45,8 +45,10 @@ def main() -> None:
         while not done:
             obs, reward, terminated, truncated, info = env.step(act(policy, obs, rng))
             total += reward
-            print(f"episode {episode} attempt {info['attempt']}: {info['outcome']:10s} "
-                  f"object={info['grasped_object']} collisions={info['collisions']} left={info['objects_left']}")
+            print(
+                f"episode {episode} attempt {info['attempt']}: {info['outcome']:10s} "
+                f"object={info['grasped_object']} collisions={info['collisions']} left={info['objects_left']}"
+            )
             done = terminated or truncated
         print(f"episode {episode}: return {total}")
     env.close()

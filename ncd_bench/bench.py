@@ -42,6 +42,7 @@ from ncd_bench.perception import Camera
 from ncd_bench.policies import PlanContext, make_policy
 from ncd_bench.robot import HOME_Q
 from ncd_bench.scene import OFF_TABLE_Z, Scene, generate_scene, load_task_assets, resolve_object_set
+from ncd_bench.video import VideoRecorder
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,7 @@ class SceneJob:
     policy: str
     scene_index: int
     backend: str = "auto"
+    video_dir: str | None = None  # record every attempt of this scene into this folder
 
 
 def objects_on_table(scene: Scene) -> list[str]:
@@ -88,8 +90,14 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
             context = PlanContext(rng=np.random.default_rng([seed, attempt, 1]), scene=scene)
             grasps = policy.plan(obs, context)
             t2 = time.perf_counter()
-            result, chosen = _execute_best(scene, grasps)
+            recorder = VideoRecorder(scene.model) if job.video_dir is not None else None
+            result, chosen = _execute_best(scene, grasps, recorder)
             t3 = time.perf_counter()
+            video = None
+            if recorder is not None:
+                name = f"{job.policy}_scene{job.scene_index:03d}_attempt{attempt}_{result.outcome.value}.mp4"
+                video = recorder.save(Path(job.video_dir) / name).name
+                recorder.close()
             record: Record = {
                 "task": task.name,
                 "policy": job.policy,
@@ -99,7 +107,9 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
                 "objects_in_scene": len(scene.objects),
                 "objects_before": len(left),
                 "candidates": len(grasps),
-                "grasp": None if chosen is None else [round(float(v), 6) for v in grasps[chosen].to_array()[0]],
+                "grasp": None
+                if chosen is None
+                else [round(float(v), 6) for v in grasps[chosen].to_array()[0]],
                 "grasp_rank": chosen,
                 **result.to_dict(),
                 "grasped_name": names.get(result.grasped_object or ""),
@@ -107,6 +117,7 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
                 "plan_s": round(t2 - t1, 4),
                 "execute_s": round(t3 - t2, 4),
                 "duration_s": round(t3 - t0, 4),
+                "video": video,
             }
             if result.success and result.grasped_object is not None:
                 scene.remove_object(result.grasped_object)
@@ -125,17 +136,20 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
     return records
 
 
-def _execute_best(scene: Scene, grasps) -> tuple[AttemptResult, int | None]:
+def _execute_best(scene: Scene, grasps, on_step=None) -> tuple[AttemptResult, int | None]:
     """Execute the best-ranked grasp the arm can reach (unreachable ones do not move it)."""
     if len(grasps) == 0:
         return AttemptResult(GraspOutcome.NO_GRASP), None
     result = None
     for rank in range(min(len(grasps), MAX_REACHABILITY_TRIES)):
-        result = execute_grasp(scene, grasps[rank], ExecutorConfig())
+        result = execute_grasp(scene, grasps[rank], ExecutorConfig(), on_step=on_step)
         if result.outcome is not GraspOutcome.UNREACHABLE:
             return result, rank
     assert result is not None
-    return AttemptResult(GraspOutcome.NO_GRASP, message=f"none of the top {MAX_REACHABILITY_TRIES} grasps is reachable"), None
+    return AttemptResult(
+        GraspOutcome.NO_GRASP,
+        message=f"none of the top {MAX_REACHABILITY_TRIES} grasps is reachable",
+    ), None
 
 
 # --- the run ----------------------------------------------------------------------------------
@@ -173,8 +187,12 @@ def run_benchmark(
     scenes: int | None = None,
     backend: str = "auto",
     progress: bool = True,
+    video_scenes: int = 0,
 ) -> dict[str, Any]:
-    """Run the task's protocol for every policy; write results, the report and plots."""
+    """Run the task's protocol for every policy; write results, the report and plots.
+
+    ``video_scenes``: record every attempt of the first that many scenes into ``out/videos``.
+    """
     from tqdm import tqdm
 
     task = load_task(task) if isinstance(task, str) else task
@@ -185,12 +203,15 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     results_path, done_path = out / "results.jsonl", out / "scenes_done.jsonl"
     if not resume and (results_path.exists() or done_path.exists()):
-        raise NcdBenchError(f"{out} already holds results; pass --resume to continue, or use another --out")
+        raise NcdBenchError(
+            f"{out} already holds results; pass --resume to continue, or use another --out"
+        )
     done = {(d["policy"], d["scene"]) for d in _read_jsonl(done_path)}
     kept = [r for r in _read_jsonl(results_path) if (r["policy"], r["scene"]) in done]
     _write_jsonl_atomic(results_path, kept)  # drop attempts of scenes cut off mid-way
+    video_dir = str(out / "videos")
     jobs = [
-        SceneJob(task, p, i, backend)
+        SceneJob(task, p, i, backend, video_dir if i < video_scenes else None)
         for p in policies
         for i in range(n_scenes)
         if (p, i) not in done
@@ -205,7 +226,12 @@ def run_benchmark(
             results_file.flush()
 
         def finish(job: SceneJob, records: list[Record]) -> None:
-            done_file.write(json.dumps({"policy": job.policy, "scene": job.scene_index, "attempts": len(records)}) + "\n")
+            done_file.write(
+                json.dumps(
+                    {"policy": job.policy, "scene": job.scene_index, "attempts": len(records)}
+                )
+                + "\n"
+            )
             done_file.flush()
             bar.update(1)
 
@@ -240,8 +266,11 @@ def _run_ray(jobs: Sequence[SceneJob], address: str) -> Iterable[tuple[SceneJob,
         import ray
     except ImportError as exc:
         raise NcdBenchError("--ray needs Ray: pip install 'ncd-bench[ray]'") from exc
-    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
-             log_to_driver=False)
+    ray.init(
+        address=None if address == "local" else address,
+        ignore_reinit_error=True,
+        log_to_driver=False,
+    )
     remote = ray.remote(run_scene)
     pending = {remote.remote(job): job for job in jobs}
     while pending:
@@ -277,7 +306,9 @@ def build_report(
                 stats[1] += 1
         summary.update(
             outcomes=outcomes,
-            per_object_success={k: {"successes": v[0], "attempts": v[1]} for k, v in sorted(per_object.items())},
+            per_object_success={
+                k: {"successes": v[0], "attempts": v[1]} for k, v in sorted(per_object.items())
+            },
             seconds_per_planning=float(np.mean([r["plan_s"] for r in rs])),
             ci95=list(summary["ci95"]),
         )
@@ -290,7 +321,10 @@ def build_report(
             "objects_per_scene": task.objects.count,
             "attempts_per_scene": task.protocol.attempts_per_scene,
         },
-        "paper_reference": {"success_rate": PAPER_REAL_ROBOT_SUCCESS, "source": "Lin et al., Sec. IV-F (real UR10 + 2F-85)"},
+        "paper_reference": {
+            "success_rate": PAPER_REAL_ROBOT_SUCCESS,
+            "source": "Lin et al., Sec. IV-F (real UR10 + 2F-85)",
+        },
         "policies": per_policy,
     }
 
@@ -319,10 +353,14 @@ def report_markdown(report: dict[str, Any]) -> str:
             f"{s['seconds_per_attempt']:.2f} |"
         )
     ref = report["paper_reference"]
-    lines.append(f"| paper, NCD on the real robot (reference) | {_pct(ref['success_rate'])} | | 100 | 94 | | | | |")
+    lines.append(
+        f"| paper, NCD on the real robot (reference) | {_pct(ref['success_rate'])} | | 100 | 94 | | | | |"
+    )
     lines += ["", "Outcomes per policy:", ""]
     for name, s in report["policies"].items():
-        lines.append(f"- {name}: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items())))
+        lines.append(
+            f"- {name}: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items()))
+        )
     return "\n".join(lines) + "\n"
 
 

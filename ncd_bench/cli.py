@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -35,25 +34,53 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tasks", help="list the shipped task configs, or validate and show one")
     p.add_argument("task", nargs="?", help="a task to validate and print in full")
 
-    assets = sub.add_parser("assets", help="object sets: list, import YCB or any mesh folder, fetch YCB")
+    assets = sub.add_parser(
+        "assets", help="object sets: list, import YCB or any mesh folder, fetch YCB"
+    )
     asub = assets.add_subparsers(dest="assets_command", required=True, metavar="ACTION")
     asub.add_parser("list", help="every object set and object that is ready")
     p = asub.add_parser("build-procedural", help="generate and cache the built-in procedural set")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (CoACD already uses every core through OpenMP)")
-    p = asub.add_parser("import-ycb", help="import a folder in the official YCB layout (<id>/google_16k/)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel processes (CoACD already uses every core through OpenMP)",
+    )
+    p = asub.add_parser(
+        "import-ycb", help="import a folder in the official YCB layout (<id>/google_16k/)"
+    )
     p.add_argument("dir", type=Path)
     p.add_argument("--ids", nargs="*", default=None, help="object ids (default: all found)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (CoACD already uses every core through OpenMP)")
-    p = asub.add_parser("fetch-ycb", help="download official *_google_16k.tgz archives, then import")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel processes (CoACD already uses every core through OpenMP)",
+    )
+    p = asub.add_parser(
+        "fetch-ycb", help="download official *_google_16k.tgz archives, then import"
+    )
     p.add_argument("ids", nargs="*", help="object ids (default: all in assets/ycb/manifest.yaml)")
-    p.add_argument("--dest", type=Path, default=None, help="download folder (default: in the cache)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (CoACD already uses every core through OpenMP)")
+    p.add_argument(
+        "--dest", type=Path, default=None, help="download folder (default: in the cache)"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel processes (CoACD already uses every core through OpenMP)",
+    )
     p = asub.add_parser("import-meshes", help="import any folder of .obj/.stl/.ply meshes as a set")
     p.add_argument("dir", type=Path)
     p.add_argument("--set", required=True, dest="set_name", help="name of the new object set")
     p.add_argument("--density", type=float, default=500.0, help="kg/m^3 (default 500)")
     p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (e.g. 0.001)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (CoACD already uses every core through OpenMP)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel processes (CoACD already uses every core through OpenMP)",
+    )
 
     p = sub.add_parser("scene", help="generate one scene and capture it with the wrist camera")
     _add_task_arg(p)
@@ -69,17 +96,40 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run a task's grasping protocol for one or more policies")
     _add_task_arg(p)
-    p.add_argument("--policy", action="append", required=True, dest="policies",
-                   help="policy name (repeatable); see `ncd-bench policies`")
+    p.add_argument(
+        "--policy",
+        action="append",
+        required=True,
+        dest="policies",
+        help="policy name (repeatable); see `ncd-bench policies`",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=1, help="local worker processes (one scene each)")
-    p.add_argument("--ray", default=None, metavar="ADDRESS",
-                   help="run scenes on a Ray cluster ('auto', an address, or 'local')")
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run scenes on a Ray cluster ('auto', an address, or 'local')",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
     p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
-    p.add_argument("--check", type=Path, default=None, metavar="BASELINE_REPORT",
-                   help="exit 1 when a policy's success rate falls below the baseline's minus --tolerance")
+    p.add_argument(
+        "--video",
+        type=int,
+        default=0,
+        metavar="N",
+        nargs="?",
+        const=1,
+        help="record MP4 videos of every attempt of the first N scenes (default 1)",
+    )
+    p.add_argument(
+        "--check",
+        type=Path,
+        default=None,
+        metavar="BASELINE_REPORT",
+        help="exit 1 when a policy's success rate falls below the baseline's minus --tolerance",
+    )
     p.add_argument("--tolerance", type=float, default=0.05)
 
     sub.add_parser("policies", help="list the available grasp policies")
@@ -167,7 +217,11 @@ def _cmd_assets(args: argparse.Namespace) -> int:
         loaded = assets.import_ycb(folder, args.ids or None, workers=args.workers, progress=True)
     elif action == "import-meshes":
         loaded = assets.import_meshes(
-            args.dir, args.set_name, density=args.density, scale=args.scale, workers=args.workers,
+            args.dir,
+            args.set_name,
+            density=args.density,
+            scale=args.scale,
+            workers=args.workers,
             progress=True,
         )
     else:
@@ -247,11 +301,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.check is not None and not args.check.is_file():
         raise NcdBenchError(f"baseline report not found: {args.check}")
     report = run_benchmark(
-        args.task, args.policies, args.out, workers=args.workers, resume=args.resume,
-        ray_address=args.ray, scenes=args.scenes, backend=args.backend,
+        args.task,
+        args.policies,
+        args.out,
+        workers=args.workers,
+        resume=args.resume,
+        ray_address=args.ray,
+        scenes=args.scenes,
+        backend=args.backend,
+        video_scenes=args.video,
     )
     print((args.out / "report.md").read_text())
-    print(f"results: {args.out / 'results.jsonl'}, report: {args.out / 'report.json'}, plots: rates.png, scenes.png")
+    print(
+        f"results: {args.out / 'results.jsonl'}, report: {args.out / 'report.json'}, plots: rates.png, scenes.png"
+    )
     if args.check is not None:
         problems = check_regression(report, args.check, args.tolerance)
         if problems:

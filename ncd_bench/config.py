@@ -97,7 +97,9 @@ class RobotConfig:
         lo, hi = GRIP_FORCE_RANGE
         _check(lo <= self.grip_force <= hi, "robot.grip_force", f"must be within {lo}-{hi} N")
         lo, hi = CLOSING_SPEED_RANGE
-        _check(lo <= self.closing_speed <= hi, "robot.closing_speed", f"must be within {lo}-{hi} m/s")
+        _check(
+            lo <= self.closing_speed <= hi, "robot.closing_speed", f"must be within {lo}-{hi} m/s"
+        )
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,8 @@ class CameraConfig:
         fusion: ``tsdf`` (KinectFusion-style volume) or ``points`` (back-projection + voxel grid).
         voxel_size: Voxel size of fusion and of the output cloud [m].
         workspace: ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` crop of the fused cloud [m].
+            A scene is only valid when every object's centre lies inside it (3 cm inside its
+            x-y edges), so that the cameras can see every object.
     """
 
     intrinsics: str = "d435i"
@@ -126,8 +130,8 @@ class CameraConfig:
     fusion: Literal["tsdf", "points"] = "tsdf"
     voxel_size: float = 0.003
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] = (
-        (-0.2, -0.2, -0.005),
-        (0.2, 0.2, 0.25),
+        (-0.22, -0.22, -0.005),
+        (0.22, 0.22, 0.25),
     )
 
     def __post_init__(self) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import enum
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,7 +44,10 @@ class GraspOutcome(enum.Enum):
     """How an attempt ended; each member carries the reason in words."""
 
     SUCCESS = "success", "the object was lifted and held through the hold"
-    UNREACHABLE = "unreachable", "no inverse-kinematics solution for the pre-grasp, approach or lift"
+    UNREACHABLE = (
+        "unreachable",
+        "no inverse-kinematics solution for the pre-grasp, approach or lift",
+    )
     COLLISION = "collision", "the approach was aborted on contact (abort_on_collision)"
     EMPTY = "empty", "the fingers closed on nothing"
     SLIPPED = "slipped", "the object was lost during the lift"
@@ -158,8 +162,15 @@ class _Budget(Exception):
 class _ContactMonitor:
     """Step callback recording robot-vs-obstacle contacts, keyed by body pair."""
 
-    def __init__(self, scene: Scene, cfg: ExecutorConfig, t_end: float) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        cfg: ExecutorConfig,
+        t_end: float,
+        on_step: Callable[[mujoco.MjData], None] | None = None,
+    ) -> None:
         model = scene.model
+        self.on_step = on_step
         self.scene = scene
         self.cfg = cfg
         self.t_end = t_end
@@ -173,6 +184,8 @@ class _ContactMonitor:
         self._force = np.zeros(6)
 
     def __call__(self, data: mujoco.MjData) -> bool:
+        if self.on_step is not None:
+            self.on_step(data)
         if data.time > self.t_end:
             raise _Budget()
         if self.phase not in ("transit", "approach") or data.ncon == 0:
@@ -213,8 +226,12 @@ def _translate(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
 
 
 def _line_path(
-    robot: robot_lib.Robot, data: mujoco.MjData, T_start: np.ndarray, T_goal: np.ndarray,
-    q_seed: np.ndarray, steps: int = 25,
+    robot: robot_lib.Robot,
+    data: mujoco.MjData,
+    T_start: np.ndarray,
+    T_goal: np.ndarray,
+    q_seed: np.ndarray,
+    steps: int = 25,
 ) -> np.ndarray:
     """Joint path of a straight tcp line (fixed orientation), each waypoint seeded by the last.
 
@@ -236,7 +253,7 @@ def _line_path(
 
 def objects_between_fingers(scene: Scene) -> list[str]:
     """Object bodies touching both fingers (pads or finger links) right now."""
-    model, data, robot = scene.model, scene.data, scene.robot
+    model, data = scene.model, scene.data
     left = model.body(f"{robot_lib.GRIPPER_PREFIX}left_finger").id
     right = model.body(f"{robot_lib.GRIPPER_PREFIX}right_finger").id
     object_ids = set(scene.object_body_ids)
@@ -265,17 +282,23 @@ def intended_target(scene: Scene, point: np.ndarray) -> int | None:
     return best
 
 
-def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = None) -> AttemptResult:
+def execute_grasp(
+    scene: Scene,
+    grasp: GraspBatch,
+    cfg: ExecutorConfig | None = None,
+    on_step: Callable[[mujoco.MjData], None] | None = None,
+) -> AttemptResult:
     """Execute the first grasp of ``grasp`` in ``scene`` (whose state it advances).
 
     Never raises for a failed attempt: IK failures, physics blow-ups and time-outs become
     outcomes. The caller decides what to do with a grasped object (e.g. remove it).
+    ``on_step`` is called after every physics step (e.g. a video recorder).
     """
     cfg = cfg or ExecutorConfig()
     if len(grasp) == 0:
         raise NcdBenchError("execute_grasp: the grasp batch is empty")
     wall0 = time.perf_counter()
-    model, data, robot = scene.model, scene.data, scene.robot
+    data, robot = scene.data, scene.robot
     t0 = data.time
     g = grasp[0]
     T_world_grasp = g.tool_poses()[0]
@@ -283,14 +306,15 @@ def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = 
     T_world_tcp = _translate(T_world_grasp, float(g.depths[0]) * approach)
     T_world_pre = _translate(T_world_tcp, -cfg.pregrasp_distance * approach)
     T_world_lift = _translate(T_world_tcp, np.array([0.0, 0.0, cfg.lift_height]))
-    monitor = _ContactMonitor(scene, cfg, t_end=t0 + cfg.max_sim_time)
+    monitor = _ContactMonitor(scene, cfg, t_end=t0 + cfg.max_sim_time, on_step=on_step)
     z_before = {body: float(T[2, 3]) for body, T in scene.object_poses().items()}
     target_guess = intended_target(scene, T_world_grasp[:3, 3])
     if target_guess is not None:
         monitor.excluded.add(target_guess)
 
-    def finish(outcome: GraspOutcome, grasped: str | None = None, lifted: float = 0.0,
-               message: str = "") -> AttemptResult:
+    def finish(
+        outcome: GraspOutcome, grasped: str | None = None, lifted: float = 0.0, message: str = ""
+    ) -> AttemptResult:
         return AttemptResult(
             outcome=outcome,
             grasped_object=grasped,
@@ -330,7 +354,9 @@ def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = 
         # 4. lift.
         monitor.phase = "lift"
         try:
-            lift_path = _line_path(robot, data, robot.T_world_tcp(data), T_world_lift, robot.arm_q(data))
+            lift_path = _line_path(
+                robot, data, robot.T_world_tcp(data), T_world_lift, robot.arm_q(data)
+            )
         except UnreachableError as exc:
             return finish(GraspOutcome.UNREACHABLE, target, message=f"lift: {exc}")
         lift_time = max(cfg.lift_height / cfg.lift_speed, 0.2)
@@ -350,7 +376,9 @@ def execute_grasp(scene: Scene, grasp: GraspBatch, cfg: ExecutorConfig | None = 
         return finish(GraspOutcome.SIM_ERROR, message=str(exc))
 
 
-def _hold(robot: robot_lib.Robot, data: mujoco.MjData, cfg: ExecutorConfig, monitor: _ContactMonitor) -> None:
+def _hold(
+    robot: robot_lib.Robot, data: mujoco.MjData, cfg: ExecutorConfig, monitor: _ContactMonitor
+) -> None:
     model = robot.model
     dt = model.opt.timestep
     steps = int(cfg.hold_time / dt)

@@ -240,7 +240,9 @@ class _ArmState:
 
     @classmethod
     def save(cls, robot: Robot, data: mujoco.MjData) -> _ArmState:
-        return cls(data.qpos[robot.qpos_adr].copy(), data.qvel[robot.dof_adr].copy(), data.ctrl.copy())
+        return cls(
+            data.qpos[robot.qpos_adr].copy(), data.qvel[robot.dof_adr].copy(), data.ctrl.copy()
+        )
 
     def restore(self, robot: Robot, data: mujoco.MjData) -> None:
         data.qpos[robot.qpos_adr] = self.qpos

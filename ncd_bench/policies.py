@@ -91,7 +91,9 @@ def make_policy(name: str) -> Policy:
     raise NcdBenchError(f"unknown policy '{name}'; available: {', '.join(available_policies())}")
 
 
-def _object_points(observation: Observation, table_z: float, clearance: float = 0.005) -> np.ndarray:
+def _object_points(
+    observation: Observation, table_z: float, clearance: float = 0.005
+) -> np.ndarray:
     """Indices of cloud points that are not the table top."""
     pts, nrm = observation.cloud.points, observation.cloud.normals
     table = (pts[:, 2] < table_z + clearance) & (nrm[:, 2] > 0.8)
@@ -152,6 +154,9 @@ class AntipodalPolicy:
     line_radius: float = 0.003
     min_width: float = 0.008
     width_margin: float = 0.012  # opening beyond the contact distance (clears noise and curvature)
+    min_depth: float = 0.005
+    tip_clearance: float = 0.004  # fingertips stay this far above the table [m]
+    table_z: float = 0.0
 
     def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
         pts = observation.cloud.points.astype(np.float64)
@@ -213,14 +218,24 @@ class AntipodalPolicy:
             if not keep.any():
                 continue
             R = np.stack([approach[keep], y[keep], np.cross(approach[keep], y[keep])], axis=2)
+            # Deepest depth that keeps the fingertips above the table: flat objects need
+            # shallow grasps.
+            height = centers[keep, 2] - self.table_z
+            max_depth = (height - self.tip_clearance) / np.maximum(vertical[keep], 1e-3)
             for depth in self.depths:
+                d = np.minimum(depth, max_depth)
+                ok_d = d >= self.min_depth
+                if not ok_d.any():
+                    continue
                 rows.append(
                     GraspBatch.from_rotations(
-                        centers[keep], R, width[keep], np.full(keep.sum(), depth)
+                        centers[keep][ok_d], R[ok_d], width[keep][ok_d], d[ok_d]
                     ).to_array()
                 )
-                depth_term = (depth - DEPTH_RANGE[0]) / (DEPTH_RANGE[1] - DEPTH_RANGE[0])
-                scores.append(0.6 * quality[keep] + 0.3 * vertical[keep] + 0.1 * depth_term)
+                depth_term = (d[ok_d] - DEPTH_RANGE[0]) / (DEPTH_RANGE[1] - DEPTH_RANGE[0])
+                scores.append(
+                    0.6 * quality[keep][ok_d] + 0.3 * vertical[keep][ok_d] + 0.1 * depth_term
+                )
         if not rows:
             return GraspBatch.from_array(np.zeros((0, 9)))
         return GraspBatch.from_array(np.concatenate(rows), scores=np.concatenate(scores))

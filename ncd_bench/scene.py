@@ -24,8 +24,8 @@ from ncd_bench import assets as asset_lib
 from ncd_bench.camera import CameraIntrinsics, apply_intrinsics, intrinsics_preset
 from ncd_bench.config import TaskConfig
 from ncd_bench.exceptions import NcdBenchError
-from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_robot, check_state
 from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_robot, check_state
 
 #: Table top extent in the world frame [m] (scene.xml: a 0.8 x 1.0 m box centred at the origin).
 TABLE_HALF_EXTENTS = (0.4, 0.5)
@@ -121,7 +121,10 @@ class Scene:
         mujoco.mj_forward(self.model, self.data)
 
     def set_object_pose(
-        self, body: str, pos: Sequence[float], quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        self,
+        body: str,
+        pos: Sequence[float],
+        quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
         settle: float = 0.5,
     ) -> None:
         """Move an object (e.g. to build a hand-made test scene) and let the scene settle.
@@ -139,7 +142,10 @@ class Scene:
         check_state(self.data)
         self.objects = [
             PlacedObject(
-                name=o.name, object_set=o.object_set, body=o.body, mass=o.mass,
+                name=o.name,
+                object_set=o.object_set,
+                body=o.body,
+                mass=o.mass,
                 pos=tuple(float(v) for v in self.data.xpos[b]),
                 quat=tuple(float(v) for v in self.data.xquat[b]),
             )
@@ -208,7 +214,14 @@ def _add_object(spec: mujoco.MjSpec, index: int, asset: asset_lib.ObjectAsset) -
     body.explicitinertial = True
     body.mass = asset.mass
     inertia = np.asarray(asset.inertia)
-    body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    body.fullinertia = [
+        inertia[0, 0],
+        inertia[1, 1],
+        inertia[2, 2],
+        inertia[0, 1],
+        inertia[0, 2],
+        inertia[1, 2],
+    ]
     body.ipos = [0.0, 0.0, 0.0]
     for k, hull in enumerate(asset.hulls):
         mesh_name = f"object_{index}_hull_{k}"

@@ -39,7 +39,9 @@ def _import_times(ycb_dir: Path | None) -> dict[str, Any]:
         os.environ["NCD_BENCH_CACHE"] = tmp
         try:
             t0 = time.perf_counter()
-            objs = asset_lib.load_object_set("procedural", workers=os.cpu_count() or 1, progress=False)
+            objs = asset_lib.load_object_set(
+                "procedural", workers=os.cpu_count() or 1, progress=False
+            )
             t1 = time.perf_counter()
             asset_lib.load_object_set("procedural", progress=False)
             t2 = time.perf_counter()
@@ -60,7 +62,9 @@ def _import_times(ycb_dir: Path | None) -> dict[str, Any]:
     return out
 
 
-def run_world_bench(task_name: str = "real_robot_table", n_scenes: int = 5, out: Path | None = None) -> dict:
+def run_world_bench(
+    task_name: str = "real_robot_table", n_scenes: int = 5, out: Path | None = None
+) -> dict:
     """Measure and print the world's figures as a Markdown table; optionally save JSON."""
     task = load_task(task_name)
     pool = load_task_assets(task, progress=True)
@@ -98,15 +102,31 @@ def run_world_bench(task_name: str = "real_robot_table", n_scenes: int = 5, out:
         "cpu_count": os.cpu_count(),
     }
     rows = [
-        ("scene generation + settling (median)", f"{figures['scene_generation_median_s']:.2f} s", "<= 1 s"),
-        ("one 640x480 depth render (median)", f"{figures['depth_render_640x480_median_ms']:.1f} ms", "<= 25 ms"),
-        (f"capture + fusion of {task.camera.views} views (median)", f"{figures['capture_and_fusion_median_s']:.2f} s", "<= 1 s"),
+        (
+            "scene generation + settling (median)",
+            f"{figures['scene_generation_median_s']:.2f} s",
+            "<= 1 s",
+        ),
+        (
+            "one 640x480 depth render (median)",
+            f"{figures['depth_render_640x480_median_ms']:.1f} ms",
+            "<= 25 ms",
+        ),
+        (
+            f"capture + fusion of {task.camera.views} views (median)",
+            f"{figures['capture_and_fusion_median_s']:.2f} s",
+            "<= 1 s",
+        ),
     ]
     for name, t in imports.items():
-        rows.append((f"asset import {name}, first run ({t['objects']} objects)", f"{t['cold_s']:.1f} s", ""))
+        rows.append(
+            (f"asset import {name}, first run ({t['objects']} objects)", f"{t['cold_s']:.1f} s", "")
+        )
         rows.append((f"asset import {name}, cached", f"{t['cached_s']:.2f} s", ""))
-    print(f"\nWorld figures: task {task.name}, {pool[0].object_set} objects, {n_scenes} scenes, "
-          f"render backend {backend}, {os.cpu_count()} cores\n")
+    print(
+        f"\nWorld figures: task {task.name}, {pool[0].object_set} objects, {n_scenes} scenes, "
+        f"render backend {backend}, {os.cpu_count()} cores\n"
+    )
     print("| figure | measured | goal |\n|---|---|---|")
     for row in rows:
         print(f"| {row[0]} | {row[1]} | {row[2]} |")

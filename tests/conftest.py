@@ -33,7 +33,9 @@ def _session_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 
 def box_world(
-    half: float = 0.025, mass: float = 0.2, pos: tuple[float, float, float] | None = None,
+    half: float = 0.025,
+    mass: float = 0.2,
+    pos: tuple[float, float, float] | None = None,
     cfg: RobotConfig | None = None,
 ) -> tuple[mujoco.MjModel, mujoco.MjData, robot_lib.Robot]:
     """The robot over the table with one free box resting on the table top."""
@@ -42,8 +44,14 @@ def box_world(
     body = spec.worldbody.add_body(name="box", pos=list(pos or (0.0, 0.0, half)))
     body.add_freejoint()
     body.add_geom(
-        name="box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[half] * 3, mass=mass,
-        contype=2, conaffinity=7, condim=4, friction=[0.8, 0.01, 0.0001],
+        name="box",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[half] * 3,
+        mass=mass,
+        contype=2,
+        conaffinity=7,
+        condim=4,
+        friction=[0.8, 0.01, 0.0001],
     )
     model = spec.compile()
     data = mujoco.MjData(model)

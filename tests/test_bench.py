@@ -38,8 +38,16 @@ def test_run_writes_results_report_and_plots(reference_run: Path) -> None:
     assert {r["scene"] for r in records} == {0, 1}
     report = json.loads((reference_run / "report.json").read_text())
     stats = report["policies"]["antipodal"]
-    for key in ("success_rate", "attempts", "successes", "collisions_per_attempt",
-                "collision_attempt_rate", "declutter_rate", "ci95", "seconds_per_attempt"):
+    for key in (
+        "success_rate",
+        "attempts",
+        "successes",
+        "collisions_per_attempt",
+        "collision_attempt_rate",
+        "declutter_rate",
+        "ci95",
+        "seconds_per_attempt",
+    ):
         assert key in stats
     assert stats["attempts"] == len(records)
     assert report["object_set"] == "procedural"
@@ -59,15 +67,21 @@ def test_existing_results_need_resume(reference_run: Path) -> None:
         run_benchmark("smoke", ["antipodal"], reference_run, progress=False)
 
 
-def test_resume_after_a_crash_loses_nothing_and_duplicates_nothing(reference_run: Path, tmp_path: Path) -> None:
+def test_resume_after_a_crash_loses_nothing_and_duplicates_nothing(
+    reference_run: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "crashed"
     out.mkdir()
     full = _results(reference_run)
     # A run killed during scene 1: scene 0 finished, scene 1 has one attempt (and a torn line).
     scene0 = [r for r in full if r["scene"] == 0]
     partial = scene0 + [r for r in full if r["scene"] == 1][:1]
-    (out / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in partial) + '{"policy": "anti')
-    (out / "scenes_done.jsonl").write_text(json.dumps({"policy": "antipodal", "scene": 0, "attempts": len(scene0)}) + "\n")
+    (out / "results.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in partial) + '{"policy": "anti'
+    )
+    (out / "scenes_done.jsonl").write_text(
+        json.dumps({"policy": "antipodal", "scene": 0, "attempts": len(scene0)}) + "\n"
+    )
     run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
     resumed = _results(out)
     keys = [(r["policy"], r["scene"], r["attempt"]) for r in resumed]

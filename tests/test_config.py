@@ -26,7 +26,11 @@ def test_shipped_task_loads(name: str) -> None:
 
 def test_real_robot_table_is_the_paper_protocol() -> None:
     task = load_task("real_robot_table")
-    assert (task.protocol.scenes, task.objects.count, task.protocol.attempts_per_scene) == (20, 5, 5)
+    assert (task.protocol.scenes, task.objects.count, task.protocol.attempts_per_scene) == (
+        20,
+        5,
+        5,
+    )
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -69,7 +73,9 @@ def test_missing_task_lists_the_shipped_ones() -> None:
         load_task("no_such_task")
 
 
-def test_cli_reports_bad_config_without_traceback(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_cli_reports_bad_config_without_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     path = _write(tmp_path, "placement:\n  mdoe: pile\n")
     assert main(["tasks", str(path)]) == 2
     err = capsys.readouterr().err

@@ -83,7 +83,8 @@ def test_async_vector_env() -> None:
     # "spawn": a forked child inherits the parent's EGL state and hangs; spawned ones start clean.
     envs = gym.vector.AsyncVectorEnv(
         # "ncd_bench:" makes Gymnasium import the package (and so register the env) in the child.
-        [lambda: gym.make("ncd_bench:NCDGrasp-v0", **KW) for _ in range(2)], context="spawn"
+        [lambda: gym.make("ncd_bench:NCDGrasp-v0", **KW) for _ in range(2)],
+        context="spawn",
     )
     obs, _ = envs.reset(seed=[0, 1])
     assert obs["points"].shape == (2, 4000, 3)

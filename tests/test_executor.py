@@ -16,8 +16,11 @@ from ncd_bench.scene import Scene, generate_scene
 def _blocks_scene(positions: list[tuple[float, float]]) -> Scene:
     """Upright 5 x 5 x 10 cm wooden blocks at the given (x, y), axis-aligned."""
     task = load_task("smoke").replace(
-        objects=ObjectsConfig(set="procedural", names=("block_wood", "box_sugar")[: len(positions)],
-                              count=len(positions)),
+        objects=ObjectsConfig(
+            set="procedural",
+            names=("block_wood", "box_sugar")[: len(positions)],
+            count=len(positions),
+        ),
         placement=PlacementConfig(mode="packed", region=((-0.15, -0.15), (0.15, 0.15))),
     )
     scene = generate_scene(task, 0)
@@ -25,11 +28,15 @@ def _blocks_scene(positions: list[tuple[float, float]]) -> Scene:
         half_height = scene.mesh_in_world(obj.body).extents[2] / 2
         scene.set_object_pose(obj.body, (x, y, half_height + 0.002), settle=0.0)
     first = scene.objects[0].body  # settle all together
-    scene.set_object_pose(first, scene.data.body(first).xpos.copy(), scene.data.body(first).xquat.copy(), settle=0.3)
+    scene.set_object_pose(
+        first, scene.data.body(first).xpos.copy(), scene.data.body(first).xquat.copy(), settle=0.3
+    )
     return scene
 
 
-def _top_down(x: float, y: float, z: float, yaw: float, width: float, depth: float = 0.02) -> GraspBatch:
+def _top_down(
+    x: float, y: float, z: float, yaw: float, width: float, depth: float = 0.02
+) -> GraspBatch:
     """Approach straight down; the closing axis at ``yaw`` in the table plane (phi = -yaw)."""
     return GraspBatch.from_array(np.array([[x, y, z, 0.0, 0.0, -1.0, -yaw, width, depth]]))
 

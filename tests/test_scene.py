@@ -107,8 +107,10 @@ def test_fused_cloud_matches_true_geometry(pool, noise: bool) -> None:
         mesh = scene.mesh_in_world(o.body)
         top = mesh.bounds[1, 2]
         inside = (
-            (points[:, 0] > mesh.bounds[0, 0]) & (points[:, 0] < mesh.bounds[1, 0])
-            & (points[:, 1] > mesh.bounds[0, 1]) & (points[:, 1] < mesh.bounds[1, 1])
+            (points[:, 0] > mesh.bounds[0, 0])
+            & (points[:, 0] < mesh.bounds[1, 0])
+            & (points[:, 1] > mesh.bounds[0, 1])
+            & (points[:, 1] < mesh.bounds[1, 1])
         )
         if inside.sum() > 20:
             assert abs(points[inside, 2].max() - top) < 0.003 + (0.002 if noise else 0.0)

@@ -41,6 +41,8 @@
 
   <worldbody>
     <light name="key" pos="0.3 -0.5 2.0" dir="-0.15 0.25 -1" diffuse="0.7 0.7 0.7"/>
+    <!-- For videos only (not a sensor): looks at the table and the arm from the front left. -->
+    <camera name="overview" pos="0.55 -0.55 0.45" xyaxes="0.707 0.707 0 -0.323 0.323 0.887" fovy="55"/>
     <geom name="floor" class="static" type="plane" pos="0 0 -0.75" size="3 3 0.05" material="floor"/>
     <!-- Table: 0.8 x 1.0 m top at z = 0. -->
     <geom name="table" class="static" type="box" pos="0 0 -0.375" size="0.4 0.5 0.375" material="table"/>

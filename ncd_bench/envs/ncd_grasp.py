@@ -113,7 +113,9 @@ class NCDGraspEnv(gym.Env):
         views = self.task.camera.views
         (x0, y0, z0), (x1, y1, z1) = self.task.camera.workspace
         low = np.array([x0, y0, z0, -1, -1, -1, -np.pi, 0.0, 0.0], dtype=np.float32)
-        high = np.array([x1, y1, z1, 1, 1, 1, np.pi, MAX_WIDTH, max(DEPTH_RANGE[1], 0.05)], dtype=np.float32)
+        high = np.array(
+            [x1, y1, z1, 1, 1, 1, np.pi, MAX_WIDTH, max(DEPTH_RANGE[1], 0.05)], dtype=np.float32
+        )
         self.action_space = spaces.Box(low=low, high=high, dtype=np.float32)
         big = np.float32(10.0)
         self.observation_space = spaces.Dict(
@@ -121,7 +123,9 @@ class NCDGraspEnv(gym.Env):
                 "points": spaces.Box(-big, big, (self.max_points, 3), np.float32),
                 "normals": spaces.Box(-1.0, 1.0, (self.max_points, 3), np.float32),
                 "mask": spaces.Box(0, 1, (self.max_points,), np.int8),
-                "depth": spaces.Box(0.0, np.float32(intr.max_depth), (views, intr.height, intr.width), np.float32),
+                "depth": spaces.Box(
+                    0.0, np.float32(intr.max_depth), (views, intr.height, intr.width), np.float32
+                ),
                 "intrinsics": spaces.Box(0.0, np.float32(1e4), (4,), np.float32),
                 "T_world_camera": spaces.Box(-big, big, (views, 4, 4), np.float32),
             }
@@ -136,7 +140,9 @@ class NCDGraspEnv(gym.Env):
             self._seed = int(self.np_random.integers(0, 2**31 - 1))
         self._close_camera()
         self._scene = generate_scene(self.task, self._seed, self._pool)
-        self._camera = Camera(self._scene, backend=self.backend, rgb=self.render_mode == "rgb_array")
+        self._camera = Camera(
+            self._scene, backend=self.backend, rgb=self.render_mode == "rgb_array"
+        )
         self._attempt = 0
         obs = self._capture()
         return obs, {"objects_left": len(objects_on_table(self._scene)), "seed": self._seed}
@@ -146,7 +152,9 @@ class NCDGraspEnv(gym.Env):
             raise NcdBenchError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (9,):
-            raise ValueError(f"action must have 9 entries (x, v, phi, w, d), got shape {np.shape(action)}")
+            raise ValueError(
+                f"action must have 9 entries (x, v, phi, w, d), got shape {np.shape(action)}"
+            )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action contains NaN or inf: {a.tolist()}")
         if np.linalg.norm(a[3:6]) < 1e-9:
@@ -218,7 +226,9 @@ class NCDGraspEnv(gym.Env):
             "points": points,
             "normals": normals,
             "mask": mask,
-            "depth": np.stack([np.clip(v.depth, 0, intr.max_depth) for v in obs.views]).astype(np.float32),
+            "depth": np.stack([np.clip(v.depth, 0, intr.max_depth) for v in obs.views]).astype(
+                np.float32
+            ),
             "intrinsics": np.array([intr.fx, intr.fy, intr.cx, intr.cy], np.float32),
             "T_world_camera": np.stack([v.T_world_camera for v in obs.views]).astype(np.float32),
         }
