@@ -134,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("policies", help="list the available grasp policies")
 
+    p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
+    _add_task_arg(p)
+    p.add_argument("--policy", action="append", required=True, dest="policies")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+
     p = sub.add_parser("bench-world", help="time scene generation, rendering, fusion, asset import")
     p.add_argument("--task", default="real_robot_table")
     p.add_argument("--scenes", type=int, default=5)
@@ -169,6 +175,15 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         return _cmd_scenes(args)
     if args.command == "bench":
         return _cmd_bench(args)
+    if args.command == "eval-ap":
+        from ncd_bench.evaluation import evaluate_ap_task
+        from ncd_bench.policies import make_policy
+
+        for name in args.policies:
+            make_policy(name)
+        evaluate_ap_task(args.task, args.policies, args.out, scenes=args.scenes)
+        print((args.out / "ap.md").read_text())
+        return 0
     if args.command == "policies":
         from ncd_bench.policies import available_policies
 

@@ -35,11 +35,18 @@ class ObjectsConfig:
             ``procedural`` set (reports say which was used).
         names: Objects to draw from; ``None`` means every object of the set.
         count: Objects per scene (the paper's protocol uses 5).
+        novel: Objects of the ``novel`` split (never seen in training); every other object is
+            ``seen``. AP_mu and success are reported per split.
     """
 
     set: str = "auto"
     names: tuple[str, ...] | None = None
     count: int = 5
+    novel: tuple[str, ...] = ()
+
+    def split_of(self, name: str) -> str:
+        """``novel`` or ``seen``."""
+        return "novel" if name in self.novel else "seen"
 
     def __post_init__(self) -> None:
         _check(self.count >= 1, "objects.count", "must be >= 1")

@@ -241,8 +241,43 @@ class AntipodalPolicy:
         return GraspBatch.from_array(np.concatenate(rows), scores=np.concatenate(scores))
 
 
+@register_policy("oracle")
+@dataclass
+class OraclePolicy:
+    """The upper bound of a perfect detector: analytic labels on the ground-truth meshes.
+
+    Uses the privileged :attr:`PlanContext.scene` (the only policy that does): it labels the
+    scene's current objects GraspNet-style (:mod:`ncd_bench.labels`) and ranks the collision-free,
+    non-empty force-closure grasps by their friction score (lowest mu first) and verticality.
+    """
+
+    name: str = "oracle"
+    mu_max: float = 0.6
+    point_spacing: float = 0.012
+    views_per_point: int = 4
+
+    def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
+        from ncd_bench.labels import LabelConfig, SceneGeometry, label_scene
+
+        if context.scene is None:
+            raise NcdBenchError("the oracle policy needs the scene (PlanContext.scene)")
+        geometry = SceneGeometry.from_scene(context.scene)
+        if not geometry.meshes:
+            return GraspBatch.from_array(np.zeros((0, 9)))
+        cfg = LabelConfig(point_spacing=self.point_spacing, views_per_point=self.views_per_point)
+        labels = label_scene(geometry, cfg, context.rng)
+        good = labels.good(self.mu_max)
+        grasps = labels.grasps[np.flatnonzero(good)]
+        if len(grasps) == 0:
+            return grasps
+        vertical = -grasps.approaches[:, 2]
+        score = (1.1 - labels.mu[good]) + 0.2 * vertical
+        return grasps.with_scores(score).sort_by_score().nms()
+
+
 __all__ = [
     "AntipodalPolicy",
+    "OraclePolicy",
     "PlanContext",
     "Policy",
     "RandomPolicy",

@@ -1,0 +1,44 @@
+"""AP_mu evaluation and the oracle policy on small tasks."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ncd_bench.config import load_task
+from ncd_bench.evaluation import evaluate_ap_task
+from ncd_bench.perception import Camera
+from ncd_bench.policies import PlanContext, make_policy
+from ncd_bench.scene import generate_scene
+
+
+def test_eval_ap_writes_the_table_and_scores_in_range(tmp_path: Path) -> None:
+    task = load_task("smoke")
+    task = task.replace(
+        objects=type(task.objects)(set="procedural", count=3, novel=("ball_small", "mug"))
+    )
+    report = evaluate_ap_task(task, ["antipodal", "random"], tmp_path, scenes=1, progress=False)
+    assert (tmp_path / "ap.md").read_text().startswith("# AP_mu")
+    saved = json.loads((tmp_path / "ap.json").read_text())
+    assert saved["policies"].keys() == {"antipodal", "random"}
+    for per_mode in report["policies"].values():
+        for per_split in per_mode.values():
+            for res in per_split.values():
+                assert 0.0 <= res["ap"] <= 1.0
+    # The classical baseline beats random grasps.
+    a = report["policies"]["antipodal"]["paper"]
+    r = report["policies"]["random"]["paper"]
+    split = next(iter(a))
+    assert a[split]["ap"] >= r[split]["ap"]
+
+
+def test_oracle_grasps_are_ground_truth_good() -> None:
+    task = load_task("smoke")
+    scene = generate_scene(task, 0)
+    with Camera(scene, rgb=False) as camera:
+        obs = camera.capture(np.random.default_rng(0))
+    grasps = make_policy("oracle").plan(obs, PlanContext(rng=np.random.default_rng(1), scene=scene))
+    assert len(grasps) > 0
+    assert np.all(np.diff(grasps.scores) <= 0)  # ranked best first
