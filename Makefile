@@ -23,12 +23,14 @@ test-fast: $(STAMP)
 
 # The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported):
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
-# BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5).
-BENCH_POLICIES ?= antipodal random
+# BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5); `oracle` is the
+# upper bound of a perfect detector (ground-truth meshes), `random` the lower bound.
+BENCH_POLICIES ?= antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
+BENCH_WORKERS ?= 2
 bench: $(STAMP)
 	$(VENV)/bin/ncd-bench bench real_robot_table $(foreach p,$(BENCH_POLICIES),--policy $(p)) \
-		--out $(BENCH_OUT) --resume
+		--out $(BENCH_OUT) --workers $(BENCH_WORKERS) --resume
 
 figures: $(STAMP)
 	$(PY) bench/bench_world.py
