@@ -23,6 +23,15 @@ def _add_task_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("task", help="task YAML path or shipped task name (see `ncd-bench tasks`)")
 
 
+def _add_asset_workers_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="parallel processes (CoACD already uses every core through OpenMP)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ncd-bench",
@@ -40,23 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
     asub = assets.add_subparsers(dest="assets_command", required=True, metavar="ACTION")
     asub.add_parser("list", help="every object set and object that is ready")
     p = asub.add_parser("build-procedural", help="generate and cache the built-in procedural set")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=1,
-        help="parallel processes (CoACD already uses every core through OpenMP)",
-    )
+    _add_asset_workers_arg(p)
     p = asub.add_parser(
         "import-ycb", help="import a folder in the official YCB layout (<id>/google_16k/)"
     )
     p.add_argument("dir", type=Path)
     p.add_argument("--ids", nargs="*", default=None, help="object ids (default: all found)")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=1,
-        help="parallel processes (CoACD already uses every core through OpenMP)",
-    )
+    _add_asset_workers_arg(p)
     p = asub.add_parser(
         "fetch-ycb", help="download official *_google_16k.tgz archives, then import"
     )
@@ -64,23 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dest", type=Path, default=None, help="download folder (default: in the cache)"
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=1,
-        help="parallel processes (CoACD already uses every core through OpenMP)",
-    )
+    _add_asset_workers_arg(p)
     p = asub.add_parser("import-meshes", help="import any folder of .obj/.stl/.ply meshes as a set")
     p.add_argument("dir", type=Path)
     p.add_argument("--set", required=True, dest="set_name", help="name of the new object set")
     p.add_argument("--density", type=float, default=500.0, help="kg/m^3 (default 500)")
     p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (e.g. 0.001)")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=1,
-        help="parallel processes (CoACD already uses every core through OpenMP)",
-    )
+    _add_asset_workers_arg(p)
 
     p = sub.add_parser("scene", help="generate one scene and capture it with the wrist camera")
     _add_task_arg(p)
