@@ -88,7 +88,8 @@ class RobotConfig:
     Attributes:
         base_pos: Robot base position in the world [m] (the table top is z = 0).
         base_yaw: Rotation of the base about world z [rad].
-        grip_force: 2F-85 grip force [N], within the published 20-235 N.
+        grip_force: 2F-85 grip force [N], within the published 20-235 N (our gripper only:
+            Menagerie's model squeezes with its own fixed actuator limit).
         closing_speed: Closing speed of the gap between the pads [m/s], within 20-150 mm/s.
         gripper: ``ncd`` (this project's 2F-85) or ``menagerie`` (MuJoCo Menagerie's robotiq_2f85,
             loaded from ``$MENAGERIE_ROOT``) for cross-checks.

@@ -253,18 +253,17 @@ def _line_path(
 
 def objects_between_fingers(scene: Scene) -> list[str]:
     """Object bodies touching both fingers (pads or finger links) right now."""
-    model, data = scene.model, scene.data
-    left = model.body(f"{robot_lib.GRIPPER_PREFIX}left_finger").id
-    right = model.body(f"{robot_lib.GRIPPER_PREFIX}right_finger").id
+    model, data, robot = scene.model, scene.data, scene.robot
     object_ids = set(scene.object_body_ids)
-    touching: dict[int, set[int]] = {}
+    touching: dict[int, set[str]] = {}
     geoms = data.contact.geom[: data.ncon]
     for g1, g2 in geoms:
         b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
         for finger, other in ((b1, b2), (b2, b1)):
-            if finger in (left, right) and other in object_ids:
-                touching.setdefault(other, set()).add(finger)
-    return [model.body(b).name for b, fingers in touching.items() if len(fingers) == 2]
+            side = robot.finger_side(finger)
+            if side is not None and other in object_ids:
+                touching.setdefault(other, set()).add(side)
+    return [model.body(b).name for b, sides in touching.items() if len(sides) == 2]
 
 
 def intended_target(scene: Scene, point: np.ndarray) -> int | None:
@@ -334,7 +333,7 @@ def execute_grasp(
 
     try:
         # 1. transit, opening the fingers on the way.
-        data.ctrl[robot.gripper_actuator] = min(float(g.widths[0]) + cfg.width_margin, MAX_WIDTH)
+        robot.command_gripper(data, min(float(g.widths[0]) + cfg.width_margin, MAX_WIDTH))
         robot_lib.move_joints(robot, data, q_pre, cfg.speed_fraction, callback=monitor)
         robot_lib.open_gripper(robot, data, min(float(g.widths[0]) + cfg.width_margin, MAX_WIDTH))
         # 2. straight approach.

@@ -9,11 +9,19 @@ analytic UR solution of :mod:`ncd_bench.kinematics`.
 Frames: ``T_a_b`` is the pose of frame b in frame a (4x4). ``world`` is the table frame (z = 0 on
 the table top), ``base`` the UR10's DH frame 0, ``flange`` DH frame 6, ``tcp`` the point midway
 between the fingertips with the gripper's GraspNet axes (x approach, y closing).
+
+Two grippers can be attached (``RobotConfig.gripper``): ``ncd``, this project's simplified 2F-85
+(``assets/ur10_robotiq/robotiq_2f85.xml``, the default), or ``menagerie``, MuJoCo Menagerie's
+``robotiq_2f85`` (loaded with the optional ``mujoco-menagerie`` package, for cross-checks). Both get
+the same ``tcp`` frame convention, so IK, the executor and perception work unchanged; gripper
+differences (width <-> actuator control, which bodies are fingers) live behind :class:`Robot`.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +39,38 @@ ARM_XML = ASSETS_DIR / "ur10.xml"
 GRIPPER_XML = ASSETS_DIR / "robotiq_2f85.xml"
 SCENE_XML = ASSETS_DIR / "scene.xml"
 
-#: Name prefixes the attached robot parts get in a scene.
+#: Name prefixes the attached robot parts get in a scene (the same for either gripper, so reports
+#: name gripper bodies alike, e.g. ``2f85/left_pad``).
 ARM_PREFIX = "ur10/"
 GRIPPER_PREFIX = "2f85/"
+
+#: Contact bits of every robot geom (scene.xml: static world = 1, objects = 2, robot = 4): the robot
+#: touches the world and the objects, never itself.
+ROBOT_CONTYPE = 4
+ROBOT_CONAFFINITY = 3
+
+#: MuJoCo Menagerie's 2F-85 (``RobotConfig.gripper = "menagerie"``): the robot and entry point in
+#: the ``mujoco-menagerie`` registry, and the names used from its ``2f85.xml``.
+MENAGERIE_ROBOT = "robotiq_2f85"
+MENAGERIE_ENTRY = "2f85"
+#: One actuator drives both 4-bar linkages: ctrl 0 (open) ... 255 (closed), no width tendon.
+MENAGERIE_ACTUATOR = "fingers_actuator"
+#: Each pad is two boxes; the first of each pair is the fingertip half.
+MENAGERIE_PADS = (("left_pad1", "left_pad2"), ("right_pad1", "right_pad2"))
+#: The actuated joint of each linkage (left, right), and every joint of both linkages.
+MENAGERIE_DRIVERS = ("left_driver_joint", "right_driver_joint")
+MENAGERIE_JOINTS = tuple(
+    f"{side}_{link}_joint"
+    for side in ("left", "right")
+    for link in ("driver", "coupler", "spring_link", "follower")
+)
+#: The build-time ctrl -> pad-gap sweep, stored in the compiled model as a custom numeric
+#: (rows of ``ctrl, width, qpos of MENAGERIE_JOINTS``) so :meth:`Robot.from_model` can read it.
+MENAGERIE_TABLE = f"{GRIPPER_PREFIX}width_table"
+MENAGERIE_SWEEP_LEVELS = 35
+#: Settling time per sweep level [s]: the finger servo (kp 100, kv 10 on the split tendon) has a
+#: time constant of about 0.1 s, so 0.6 s leaves a residual far below 0.1 mm of gap.
+MENAGERIE_SWEEP_SETTLE = 0.6
 
 #: Joint names in the scene, in DH order.
 ARM_JOINTS = tuple(f"{ARM_PREFIX}{name}_joint" for name in kinematics.UR10_JOINT_NAMES)
@@ -64,23 +101,212 @@ def attach_robot(scene: mujoco.MjSpec, cfg: RobotConfig) -> None:
     """Attach the UR10 and the 2F-85 to ``scene`` (a spec of ``scene.xml``), in place.
 
     The arm's base goes at ``cfg.base_pos`` rotated by ``cfg.base_yaw``; the scene's pedestal is
-    moved under it. The gripper's grip force is set from ``cfg.grip_force``.
+    moved under it. With ``cfg.gripper == "ncd"`` the project's 2F-85 is attached and its grip force
+    set from ``cfg.grip_force``; with ``"menagerie"`` MuJoCo Menagerie's ``robotiq_2f85`` is (see
+    :func:`load_menagerie_gripper`). Menagerie's grip force is its own and fixed: its actuator
+    saturates at ``forcerange`` +-5 (on the driver tendon), which the 4-bar linkage turns into a
+    width-dependent pad force (measured: ~25 N per pad at 3 cm, ~46 N at 5 cm, ~51 N at 7 cm), so
+    ``cfg.grip_force`` is not used (no single scale of the force limit would map it).
+
+    Raises:
+        AssetError: an unknown gripper, or the Menagerie gripper cannot be loaded.
     """
     arm = mujoco.MjSpec.from_file(str(ARM_XML))
     frame = scene.worldbody.add_frame(pos=list(cfg.base_pos), quat=list(yaw_quat(cfg.base_yaw)))
     scene.attach(arm, frame=frame, prefix=ARM_PREFIX)
     scene.body("pedestal").pos = [cfg.base_pos[0], cfg.base_pos[1], cfg.base_pos[2]]
 
+    if cfg.gripper == "menagerie":
+        _attach_menagerie_gripper(scene)
+        return
     if cfg.gripper != "ncd":
-        raise AssetError(
-            f"robot.gripper '{cfg.gripper}' is not available yet; use 'ncd' (the project's 2F-85)"
-        )
+        raise AssetError(f"robot.gripper '{cfg.gripper}' is not one of: ncd, menagerie")
     gripper = mujoco.MjSpec.from_file(str(GRIPPER_XML))
     gripper.actuator("fingers").forcerange = [-cfg.grip_force, cfg.grip_force]
     # Payload compensation: the UR controller is told the gripper's mass, as on the real robot.
     for body in gripper.bodies:
         body.gravcomp = 1.0
     scene.attach(gripper, site=scene.site(f"{ARM_PREFIX}attachment_site"), prefix=GRIPPER_PREFIX)
+
+
+# --- MuJoCo Menagerie's robotiq_2f85 -------------------------------------------------------------
+def load_menagerie_gripper() -> Path:
+    """Path of Menagerie's ``robotiq_2f85/2f85.xml``, through the ``mujoco-menagerie`` package.
+
+    The package uses the checkout at ``$MENAGERIE_ROOT`` when that is set, else its download cache
+    (downloading on first use).
+
+    Raises:
+        AssetError: the package is not installed, ``$MENAGERIE_ROOT`` has no ``robotiq_2f85``, or it
+            is unset and the model is neither cached nor downloadable.
+    """
+    try:
+        import mujoco_menagerie as mm
+    except ImportError:
+        raise AssetError(
+            "robot.gripper 'menagerie' needs the mujoco-menagerie package: "
+            "pip install 'ncd-bench[menagerie]'"
+        ) from None
+    root = os.environ.get("MENAGERIE_ROOT")
+    how = (
+        f"MENAGERIE_ROOT={root} has no usable {MENAGERIE_ROBOT}/{MENAGERIE_ENTRY}.xml; point "
+        "MENAGERIE_ROOT at a mujoco_menagerie checkout (a folder holding "
+        f"{MENAGERIE_ROBOT}/{MENAGERIE_ENTRY}.xml)"
+        if root
+        else "MENAGERIE_ROOT is unset and the model is not cached and could not be downloaded; "
+        f"set MENAGERIE_ROOT to a mujoco_menagerie checkout (a folder holding "
+        f"{MENAGERIE_ROBOT}/{MENAGERIE_ENTRY}.xml)"
+    )
+    try:
+        xml = Path(mm.get(MENAGERIE_ROBOT).xml(MENAGERIE_ENTRY))
+    except mm.MenagerieError as exc:
+        raise AssetError(f"robot.gripper 'menagerie': {exc}. {how}") from None
+    if not xml.is_file():
+        raise AssetError(f"robot.gripper 'menagerie': {xml} does not exist. {how}")
+    return xml
+
+
+def _prepare_menagerie_gripper(spec: mujoco.MjSpec) -> None:
+    """Fit Menagerie's 2F-85 spec to this world, in place: contact bits and payload compensation.
+
+    Its collision geoms get the robot's contact bits, so (like our gripper) it collides with the
+    world and the objects but not with itself or the arm; its own contact excludes then change
+    nothing. Every body is gravity-compensated, like our gripper (the UR controller knows the
+    payload); that is also what makes the gravity-free build-time sweep match the attached gripper.
+    """
+    for geom in spec.geoms:
+        if geom.contype or geom.conaffinity:
+            geom.contype = ROBOT_CONTYPE
+            geom.conaffinity = ROBOT_CONAFFINITY
+    for body in spec.bodies:
+        body.gravcomp = 1.0
+
+
+@dataclass(frozen=True)
+class _MenagerieSweep:
+    """What the build-time sweep of Menagerie's gripper measured."""
+
+    table: np.ndarray  # (levels, 2 + len(MENAGERIE_JOINTS)): ctrl, pad gap [m], joint positions
+    T_mount_tcp: np.ndarray  # (4, 4) the tcp in the base_mount frame
+
+
+def _pad_span(
+    model: mujoco.MjModel, data: mujoco.MjData, geoms: tuple[int, ...], axis: np.ndarray
+) -> tuple[float, float]:
+    """Extent (min, max) of box geoms projected on ``axis`` (world), posed as in ``data``."""
+    lo, hi = math.inf, -math.inf
+    for g in geoms:
+        centre = float(data.geom_xpos[g] @ axis)
+        # Support radius of a box along the axis: sum over its local axes of |axis . e_i| h_i.
+        radius = float(np.abs(data.geom_xmat[g].reshape(3, 3).T @ axis) @ model.geom_size[g])
+        lo, hi = min(lo, centre - radius), max(hi, centre + radius)
+    return lo, hi
+
+
+def _pad_gap(
+    model: mujoco.MjModel, data: mujoco.MjData, pads: tuple[tuple[int, ...], tuple[int, ...]],
+    closing: np.ndarray,
+) -> float:
+    """Narrowest gap between the left and right pads along ``closing`` (pointing left -> right)."""
+    return _pad_span(model, data, pads[1], closing)[0] - _pad_span(model, data, pads[0], closing)[1]
+
+
+def _sim_options(scene: mujoco.MjSpec) -> tuple[float, int, int, float, int]:
+    """The scene's physics options that the gripper sweep must share (a hashable cache key)."""
+    opt = scene.option
+    return (float(opt.timestep), int(opt.integrator), int(opt.cone), float(opt.impratio),
+            int(opt.noslip_iterations))
+
+
+@functools.lru_cache(maxsize=4)
+def _sweep_menagerie_gripper(
+    xml: str, mtime_ns: int, options: tuple[float, int, int, float, int]
+) -> _MenagerieSweep:
+    """Measure Menagerie's ctrl -> pad-gap curve and its fingertips, on the gripper alone.
+
+    The actuator is a position servo on the driver angle with no notion of width, so the map is
+    measured, not derived: for each of ``MENAGERIE_SWEEP_LEVELS`` controls from open to closed the
+    fingers settle (gravity off, as the attached gripper is gravity-compensated; the scene's
+    timestep and solver options) and the pad gap and every linkage joint are recorded. Cached per
+    file (``mtime_ns`` invalidates an edited file) and options: a build costs one sweep (~0.3 s).
+
+    Raises:
+        AssetError: the model lacks the expected names, or the gap is not monotonic in ctrl.
+    """
+    spec = mujoco.MjSpec.from_file(xml)
+    _prepare_menagerie_gripper(spec)
+    timestep, integrator, cone, impratio, noslip = options
+    spec.option.timestep = timestep
+    spec.option.integrator = integrator
+    spec.option.cone = cone
+    spec.option.impratio = impratio
+    spec.option.noslip_iterations = noslip
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    try:
+        model = spec.compile()
+        act = model.actuator(MENAGERIE_ACTUATOR).id
+        pads = tuple(tuple(model.geom(n).id for n in side) for side in MENAGERIE_PADS)
+        joints = [model.joint(n) for n in MENAGERIE_JOINTS]
+        mount = model.body("base_mount").id
+    except (KeyError, ValueError) as exc:
+        raise AssetError(f"{xml}: not the expected Menagerie robotiq_2f85 model ({exc})") from None
+    if any(model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX for side in pads for g in side):
+        raise AssetError(f"{xml}: the pads {MENAGERIE_PADS} are expected to be boxes")
+    qadr = np.array([j.qposadr[0] for j in joints])
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    R_mount = data.xmat[mount].reshape(3, 3).copy()
+    p_mount = data.xpos[mount].copy()
+    closing, approach = R_mount[:, 0], R_mount[:, 2]  # fingers close along x of base_mount
+    lo, hi = model.actuator_ctrlrange[act]
+    steps = int(round(MENAGERIE_SWEEP_SETTLE / model.opt.timestep))
+    rows = []
+    T_mount_tcp = np.eye(4)
+    for i, ctrl in enumerate(np.linspace(lo, hi, MENAGERIE_SWEEP_LEVELS)):
+        data.ctrl[act] = ctrl
+        mujoco.mj_step(model, data, steps)
+        mujoco.mj_forward(model, data)  # kinematics of the settled state
+        rows.append([ctrl, _pad_gap(model, data, pads, closing), *data.qpos[qadr]])
+        if i == 0:
+            # tcp: midway between the pads, level with the fingertips of the open gripper (where
+            # the tips are during the approach; the 4-bar linkage moves them ~13 mm further out
+            # as it closes), with our axes: x approach, y closing (left -> right), z = x cross y.
+            left, right = (_pad_span(model, data, side, closing) for side in pads)
+            tip = max(_pad_span(model, data, side, approach)[1] for side in pads)
+            mid = np.mean([data.geom_xpos[g] for side in pads for g in side], axis=0)
+            mid = mid + closing * ((left[1] + right[0]) / 2 - mid @ closing)
+            mid = mid + approach * (tip - mid @ approach)
+            axes = np.column_stack([approach, closing, np.cross(approach, closing)])
+            T_mount_tcp[:3, :3] = R_mount.T @ axes
+            T_mount_tcp[:3, 3] = R_mount.T @ (mid - p_mount)
+    table = np.array(rows)
+    if not np.all(np.diff(table[:, 1]) < 0):
+        raise AssetError(f"{xml}: the pad gap does not shrink monotonically as ctrl grows")
+    return _MenagerieSweep(table=table, T_mount_tcp=T_mount_tcp)
+
+
+def _attach_menagerie_gripper(scene: mujoco.MjSpec) -> None:
+    """Attach Menagerie's 2F-85 to the flange, add its ``tcp`` site and its measured width table.
+
+    Menagerie's ``base_mount`` frame has z = approach and the fingers closing along x, so it goes on
+    the ``flange`` site itself (z = tool axis): approach = flange z and closing = flange x, the same
+    as our gripper on ``attachment_site`` (x = flange z, y = flange x).
+    """
+    xml = load_menagerie_gripper()
+    try:
+        sweep = _sweep_menagerie_gripper(str(xml), xml.stat().st_mtime_ns, _sim_options(scene))
+        gripper = mujoco.MjSpec.from_file(str(xml))
+    except ValueError as exc:  # MuJoCo's parse/compile errors
+        raise AssetError(f"robot.gripper 'menagerie': {xml} does not load: {exc}") from None
+    _prepare_menagerie_gripper(gripper)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, sweep.T_mount_tcp[:3, :3].flatten())
+    gripper.body("base_mount").add_site(
+        name="tcp", pos=list(sweep.T_mount_tcp[:3, 3]), quat=list(quat), size=[0.004] * 3,
+        rgba=[1, 0, 0, 1], group=4,
+    )
+    scene.attach(gripper, site=scene.site(f"{ARM_PREFIX}flange"), prefix=GRIPPER_PREFIX)
+    scene.add_numeric(name=MENAGERIE_TABLE, data=list(sweep.table.ravel()), size=sweep.table.size)
 
 
 def add_wrist_camera(scene: mujoco.MjSpec) -> mujoco.MjsCamera:
@@ -113,35 +339,90 @@ def pose_matrix(pos: np.ndarray, mat: np.ndarray) -> np.ndarray:
 class Robot:
     """Name lookups and kinematic helpers for the robot in a compiled scene model.
 
-    Build with :meth:`Robot.from_model`; all ids refer to that model.
+    Build with :meth:`Robot.from_model`; all ids refer to that model. Either gripper (see
+    :func:`attach_robot`) is handled: use :meth:`gripper_width`, :meth:`command_gripper` and
+    :meth:`set_configuration` for the fingers, never the raw actuator control (it is the gap width
+    in metres for ``ncd`` but 0..255 for ``menagerie``).
     """
 
     model: mujoco.MjModel
     qpos_adr: np.ndarray  # (6,) arm joint qpos addresses
     dof_adr: np.ndarray  # (6,) arm joint dof addresses
     actuator_ids: np.ndarray  # (6,) arm actuators
-    finger_qpos_adr: np.ndarray  # (2,) left, right
+    finger_qpos_adr: np.ndarray  # (2,) left, right actuated finger joints (menagerie: the drivers)
     finger_dof_adr: np.ndarray  # (2,)
     gripper_actuator: int
-    width_tendon: int
+    width_tendon: int  # the ``width`` tendon; -1 for menagerie, which has none
     tcp_site: int
     flange_site: int
     base_body: int
-    pad_geoms: tuple[int, int]  # left, right
+    pad_geoms: tuple[int, int]  # left, right (menagerie: the fingertip box of each pad)
     robot_bodies: frozenset[int]  # every body of the arm and the gripper
     T_flange_tcp: np.ndarray
+    gripper: str  # "ncd" or "menagerie"
+    left_finger_bodies: frozenset[int]  # bodies that count as the left finger (links and pad)
+    right_finger_bodies: frozenset[int]
+    pad_geom_groups: tuple[tuple[int, ...], tuple[int, ...]]  # every pad geom, left, right
+    gripper_qpos_adr: np.ndarray  # every gripper joint (menagerie: MENAGERIE_JOINTS order)
+    gripper_dof_adr: np.ndarray
+    width_table: np.ndarray | None  # menagerie: rows of ctrl, width, gripper qpos; ctrl ascending
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> Robot:
+        """Look the robot up in ``model`` (built with :func:`attach_robot`, either gripper).
+
+        Raises:
+            AssetError: the model has no known 2F-85, or a Menagerie one without its width table.
+        """
         def jid(name: str) -> int:
             return model.joint(name).id
 
+        def has(obj: mujoco.mjtObj, name: str) -> bool:
+            return mujoco.mj_name2id(model, obj, name) >= 0
+
         arm_joints = [jid(n) for n in ARM_JOINTS]
-        fingers = [jid(f"{GRIPPER_PREFIX}left_finger_joint"), jid(f"{GRIPPER_PREFIX}right_finger_joint")]
+        if has(mujoco.mjtObj.mjOBJ_JOINT, f"{GRIPPER_PREFIX}left_finger_joint"):
+            gripper = "ncd"
+            fingers = [jid(f"{GRIPPER_PREFIX}{side}_finger_joint") for side in ("left", "right")]
+            gripper_joints = fingers
+            actuator = f"{GRIPPER_PREFIX}fingers"
+            width_tendon = model.tendon(f"{GRIPPER_PREFIX}width").id
+            pad_groups = ((model.geom(f"{GRIPPER_PREFIX}left_pad").id,),
+                          (model.geom(f"{GRIPPER_PREFIX}right_pad").id,))
+            width_table = None
+        elif has(mujoco.mjtObj.mjOBJ_ACTUATOR, f"{GRIPPER_PREFIX}{MENAGERIE_ACTUATOR}"):
+            gripper = "menagerie"
+            fingers = [jid(f"{GRIPPER_PREFIX}{n}") for n in MENAGERIE_DRIVERS]
+            gripper_joints = [jid(f"{GRIPPER_PREFIX}{n}") for n in MENAGERIE_JOINTS]
+            actuator = f"{GRIPPER_PREFIX}{MENAGERIE_ACTUATOR}"
+            width_tendon = -1
+            pad_groups = tuple(
+                tuple(model.geom(f"{GRIPPER_PREFIX}{n}").id for n in side)
+                for side in MENAGERIE_PADS
+            )
+            if not has(mujoco.mjtObj.mjOBJ_NUMERIC, MENAGERIE_TABLE):
+                raise AssetError(
+                    f"the Menagerie 2F-85 in this model has no '{MENAGERIE_TABLE}' numeric; "
+                    "build the model with ncd_bench.robot.attach_robot"
+                )
+            table = model.numeric(MENAGERIE_TABLE).data
+            width_table = table.reshape(-1, 2 + len(MENAGERIE_JOINTS)).copy()
+        else:
+            raise AssetError(
+                f"no 2F-85 found in the model (neither '{GRIPPER_PREFIX}left_finger_joint' nor "
+                f"'{GRIPPER_PREFIX}{MENAGERIE_ACTUATOR}'); "
+                "build it with ncd_bench.robot.attach_robot"
+            )
         base = model.body(f"{ARM_PREFIX}base").id
         robot_bodies = frozenset(
             b for b in range(model.nbody) if _is_descendant(model, b, base)
         )
+        # Finger bodies by name: ours has one per side, Menagerie's a whole 4-bar linkage per side
+        # (driver, coupler, spring link, follower, pad, silicone pad).
+        def side_bodies(side: str) -> frozenset[int]:
+            prefix = f"{GRIPPER_PREFIX}{side}_"
+            return frozenset(b for b in robot_bodies if model.body(b).name.startswith(prefix))
+
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
         flange = model.site(f"{ARM_PREFIX}flange").id
@@ -155,14 +436,21 @@ class Robot:
             actuator_ids=np.array([model.actuator(n).id for n in ARM_ACTUATORS]),
             finger_qpos_adr=np.array([model.jnt_qposadr[j] for j in fingers]),
             finger_dof_adr=np.array([model.jnt_dofadr[j] for j in fingers]),
-            gripper_actuator=model.actuator(f"{GRIPPER_PREFIX}fingers").id,
-            width_tendon=model.tendon(f"{GRIPPER_PREFIX}width").id,
+            gripper_actuator=model.actuator(actuator).id,
+            width_tendon=width_tendon,
             tcp_site=tcp,
             flange_site=flange,
             base_body=base,
-            pad_geoms=(model.geom(f"{GRIPPER_PREFIX}left_pad").id, model.geom(f"{GRIPPER_PREFIX}right_pad").id),
+            pad_geoms=(pad_groups[0][0], pad_groups[1][0]),
             robot_bodies=robot_bodies,
             T_flange_tcp=np.linalg.inv(T_world_flange) @ T_world_tcp,
+            gripper=gripper,
+            left_finger_bodies=side_bodies("left"),
+            right_finger_bodies=side_bodies("right"),
+            pad_geom_groups=(pad_groups[0], pad_groups[1]),
+            gripper_qpos_adr=np.array([model.jnt_qposadr[j] for j in gripper_joints]),
+            gripper_dof_adr=np.array([model.jnt_dofadr[j] for j in gripper_joints]),
+            width_table=width_table,
         )
 
     # --- state ------------------------------------------------------------------------------
@@ -170,8 +458,41 @@ class Robot:
         return data.qpos[self.qpos_adr].copy()
 
     def gripper_width(self, data: mujoco.MjData) -> float:
-        """Gap between the pads [m] (the ``width`` tendon)."""
-        return float(data.ten_length[self.width_tendon])
+        """Gap between the pads [m]: the ``width`` tendon (ncd), or measured from the pad boxes
+        along the tcp's closing axis (menagerie), from the kinematics in ``data``."""
+        if self.width_table is None:
+            return float(data.ten_length[self.width_tendon])
+        closing = data.site_xmat[self.tcp_site].reshape(3, 3)[:, 1]
+        return _pad_gap(self.model, data, self.pad_geom_groups, closing)
+
+    def finger_side(self, body: int) -> str | None:
+        """``"left"`` or ``"right"`` when ``body`` is part of that finger, else None."""
+        if body in self.left_finger_bodies:
+            return "left"
+        if body in self.right_finger_bodies:
+            return "right"
+        return None
+
+    def width_ctrl(self, width: float) -> float:
+        """The gripper actuator's control that holds the fingers at ``width`` [m] when free.
+
+        ncd: the width itself (a position servo on the width tendon). menagerie: interpolated in the
+        measured ctrl -> gap table; widths beyond the stroke give 0 (open) or 255 (closed), so a
+        width of 0 squeezes with the actuator's full force.
+        """
+        if self.width_table is None:
+            return width
+        if width <= 0.0:
+            # Fully closed, as the real gripper's "close" command: the pads would only meet at a
+            # slightly lower ctrl, and the squeeze is force-limited either way.
+            return float(self.width_table[-1, 0])
+        # The gap shrinks as ctrl grows; np.interp wants increasing x (and clamps outside).
+        return float(np.interp(width, self.width_table[::-1, 1], self.width_table[::-1, 0]))
+
+    def command_gripper(self, data: mujoco.MjData, width: float) -> None:
+        """Servo the fingers towards ``width`` [m] (what ``data.ctrl[gripper_actuator] = width``
+        means for our gripper, for either gripper)."""
+        data.ctrl[self.gripper_actuator] = self.width_ctrl(width)
 
     def T_world_base(self, data: mujoco.MjData) -> np.ndarray:
         return pose_matrix(data.xpos[self.base_body], data.xmat[self.base_body])
@@ -186,14 +507,23 @@ class Robot:
         """Place the arm (and optionally the fingers) kinematically, at rest, servos holding there.
 
         For setting up a scene, not for executing grasps (that goes through :meth:`move_joints`).
+        Menagerie's linkage joints are set from the measured table (its closed chains stay closed).
         """
         data.qpos[self.qpos_adr] = q
         data.qvel[self.dof_adr] = 0.0
         data.ctrl[self.actuator_ids] = q
-        if width is not None:
+        if width is not None and self.width_table is None:
             data.qpos[self.finger_qpos_adr] = width / 2
             data.qvel[self.finger_dof_adr] = 0.0
             data.ctrl[self.gripper_actuator] = width
+        elif width is not None:
+            table = self.width_table[::-1]  # width ascending, for np.interp
+            data.qpos[self.gripper_qpos_adr] = [
+                np.interp(width, table[:, 1], table[:, 2 + j])
+                for j in range(len(self.gripper_qpos_adr))
+            ]
+            data.qvel[self.gripper_dof_adr] = 0.0
+            data.ctrl[self.gripper_actuator] = self.width_ctrl(width)
         mujoco.mj_forward(self.model, data)
 
     # --- kinematics --------------------------------------------------------------------------
@@ -353,7 +683,9 @@ def close_gripper(
     """Close the fingers at ``speed`` [m/s] until they stall on an object or meet; returns the width.
 
     The width target ramps down at the closing speed; once the fingers stop moving it jumps to 0,
-    so the servo saturates and squeezes with the configured grip force (the actuator's force limit).
+    so the servo saturates and squeezes with the configured grip force (the actuator's force limit;
+    Menagerie's gripper: its own fixed limit, see :func:`attach_robot`). Widths go through
+    :meth:`Robot.command_gripper`, so this works for either gripper.
     """
     model = robot.model
     dt = model.opt.timestep
@@ -361,7 +693,7 @@ def close_gripper(
     stalled_steps = 0
     for _ in range(int(max_time / dt)):
         target = max(target - speed * dt, 0.0)
-        data.ctrl[robot.gripper_actuator] = target
+        robot.command_gripper(data, target)
         if step(model, data, 1, callback):
             break
         moving = float(np.max(np.abs(data.qvel[robot.finger_dof_adr]))) > 1e-3
@@ -371,7 +703,7 @@ def close_gripper(
             break
         if target == 0.0 and not moving:
             break
-    data.ctrl[robot.gripper_actuator] = 0.0
+    robot.command_gripper(data, 0.0)
     step(model, data, int(0.15 / dt), callback)
     return robot.gripper_width(data)
 
@@ -380,7 +712,7 @@ def open_gripper(robot: Robot, data: mujoco.MjData, width: float, max_time: floa
     """Open to ``width`` [m] and wait until the fingers get there (or ``max_time``)."""
     model = robot.model
     dt = model.opt.timestep
-    data.ctrl[robot.gripper_actuator] = width
+    robot.command_gripper(data, width)
     for _ in range(int(max_time / dt)):
         step(model, data, 1)
         if abs(robot.gripper_width(data) - width) < 5e-4:

@@ -11,7 +11,7 @@ from conftest import box_world, top_down_pose
 from ncd_bench import gripper, kinematics
 from ncd_bench import robot as robot_lib
 from ncd_bench.config import RobotConfig
-from ncd_bench.exceptions import UnreachableError
+from ncd_bench.exceptions import AssetError, UnreachableError
 
 
 @pytest.mark.parametrize("path", [robot_lib.ARM_XML, robot_lib.GRIPPER_XML, robot_lib.SCENE_XML])
@@ -140,3 +140,26 @@ def test_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(grip_force: fl
     T_tcp_box1 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
     assert data.xpos[box][2] - z0 == pytest.approx(0.20, abs=2e-3)
     assert np.linalg.norm(T_tcp_box1 - T_tcp_box0) < 1e-3  # less than 1 mm slip in the fingers
+
+
+def test_gripper_neutral_api_for_our_gripper() -> None:
+    """What consumers use instead of our gripper's names: for ``ncd`` it is exactly those names."""
+    model, data, robot = box_world(pos=(0.3, 0.3, 0.025))
+    assert robot.gripper == "ncd"
+    assert robot.width_table is None
+    assert robot.left_finger_bodies == {model.body("2f85/left_finger").id}
+    assert robot.right_finger_bodies == {model.body("2f85/right_finger").id}
+    assert robot.finger_side(model.body("2f85/left_finger").id) == "left"
+    assert robot.finger_side(model.body("2f85/right_finger").id) == "right"
+    assert robot.finger_side(model.body("2f85/gripper_base").id) is None
+    assert robot.pad_geom_groups == ((robot.pad_geoms[0],), (robot.pad_geoms[1],))
+    # The actuator control is the width itself.
+    robot.command_gripper(data, 0.042)
+    assert data.ctrl[robot.gripper_actuator] == 0.042
+    assert robot.width_ctrl(0.0) == 0.0
+
+
+def test_unknown_gripper_is_rejected() -> None:
+    spec = mujoco.MjSpec.from_file(str(robot_lib.SCENE_XML))
+    with pytest.raises(AssetError, match="not one of: ncd, menagerie"):
+        robot_lib.attach_robot(spec, RobotConfig(gripper="other"))  # type: ignore[arg-type]
