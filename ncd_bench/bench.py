@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -241,7 +242,10 @@ def run_benchmark(
                     write(r)
                 finish(job, records)
         elif workers > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            # "spawn": a forked worker inherits the parent's EGL/OpenGL state and can hang;
+            # spawned workers start clean (and import ncd_bench themselves).
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
                 futures = {pool.submit(run_scene, job): job for job in jobs}
                 for fut in as_completed(futures):
                     records = fut.result()

@@ -123,6 +123,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("policies", help="list the available grasp policies")
 
+    p = sub.add_parser(
+        "datagen", help="training shards of a task (grasp labels, graspness, NCD pairs)"
+    )
+    _add_task_arg(p)
+    p.add_argument("--scenes", type=int, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--no-resume", action="store_true", help="regenerate every shard")
+    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+
     p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
     _add_task_arg(p)
     p.add_argument("--policy", action="append", required=True, dest="policies")
@@ -164,6 +174,26 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         return _cmd_scenes(args)
     if args.command == "bench":
         return _cmd_bench(args)
+    if args.command == "datagen":
+        from ncd_bench.config import load_task
+        from ncd_bench.datagen import generate_dataset
+
+        try:
+            manifest_path = generate_dataset(
+                load_task(args.task),
+                args.scenes,
+                args.out,
+                workers=args.workers,
+                resume=not args.no_resume,
+                backend=args.backend,
+            )
+        except ValueError as exc:
+            raise NcdBenchError(str(exc)) from None
+        m = json.loads(manifest_path.read_text())
+        print(
+            f"{m['totals']['scenes']} shards, {len(m['failed'])} failed scenes -> {manifest_path}"
+        )
+        return 0
     if args.command == "eval-ap":
         from ncd_bench.evaluation import evaluate_ap_task
         from ncd_bench.policies import make_policy

@@ -23,7 +23,7 @@ import trimesh
 from ncd_bench import assets as asset_lib
 from ncd_bench.camera import CameraIntrinsics, apply_intrinsics, intrinsics_preset
 from ncd_bench.config import TaskConfig
-from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.exceptions import NcdBenchError, SimulationError
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_robot, check_state
 
@@ -293,7 +293,10 @@ def generate_scene(
         robot.set_configuration(data, HOME_Q, width=MAX_WIDTH)
         body_ids = [model.body(f"object_{i}").id for i in range(count)]
         _place_objects(model, data, chosen, body_ids, task, rng)
-        settled_at = _settle(model, data, body_ids, task)
+        try:
+            settled_at = _settle(model, data, body_ids, task)
+        except SimulationError:  # a rare blow-up while dropping: resample like any bad scene
+            continue
         if settled_at is None or not _all_in_workspace(data, body_ids, task.camera.workspace):
             continue
         objects = [

@@ -109,3 +109,8 @@ def test_ray_run_equals_local_run(reference_run: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'ncd-bench[ray]')")
     run_benchmark("smoke", ["antipodal"], tmp_path / "ray", ray_address="local", progress=False)
     assert _strip(_results(tmp_path / "ray")) == _strip(_results(reference_run))
+
+
+def test_two_workers_give_the_same_results(reference_run: Path, tmp_path: Path) -> None:
+    run_benchmark("smoke", ["antipodal"], tmp_path / "w2", workers=2, progress=False)
+    assert _strip(_results(tmp_path / "w2")) == _strip(_results(reference_run))
