@@ -245,7 +245,9 @@ def run_benchmark(
             # "spawn": a forked worker inherits the parent's EGL/OpenGL state and can hang;
             # spawned workers start clean (and import ncd_bench themselves).
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers, mp_context=ctx, initializer=_single_threaded_worker
+            ) as pool:
                 futures = {pool.submit(run_scene, job): job for job in jobs}
                 for fut in as_completed(futures):
                     records = fut.result()
@@ -263,6 +265,16 @@ def run_benchmark(
     (out / "report.md").write_text(report_markdown(report))
     plot_report(report, records, out)
     return report
+
+
+def _single_threaded_worker() -> None:
+    """One thread per worker process: N workers on N cores, none oversubscribed.
+
+    Runs before the worker imports numpy, torch or mujoco, so the thread pools of OpenMP,
+    BLAS and Mesa's llvmpipe renderer (LP_NUM_THREADS) are sized by these variables.
+    """
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"):
+        os.environ[var] = "1"
 
 
 def _run_ray(jobs: Sequence[SceneJob], address: str) -> Iterable[tuple[SceneJob, list[Record]]]:
