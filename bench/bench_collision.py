@@ -2,13 +2,14 @@
 
 Builds a seeded synthetic clutter cloud (a table plane with boxes and cylinders on it, surface
 points uniform by area), samples grasps around object surface points, and prints grasps/s of
-the NumPy and torch paths as a Markdown table. Every run also checks that both paths return the
-same counts.
+the NumPy and torch paths (median of the repeats; the machine may be shared) as a Markdown
+table. Every run also checks that both paths return the same counts, and that the culled
+NumPy path equals the dense one (every grasp-point pair) on the first grasps.
 
 Usage::
 
     .venv/bin/python bench/bench_collision.py [--points 20000] [--sizes 1000 10000 100000]
-        [--repeats 3] [--torch-threads N]
+        [--repeats 5] [--torch-threads N] [--no-torch]
 """
 
 from __future__ import annotations
@@ -138,14 +139,18 @@ def sample_grasps(
     return GraspBatch.from_array(a, object_ids=ids[i])
 
 
-def best_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
-    """Best wall time of ``repeats`` calls (the machine may be shared) and the last result."""
-    best, out = np.inf, None
+def time_runs(fn: Callable[[], object], repeats: int) -> tuple[float, float, object]:
+    """Median and best wall time of ``repeats`` calls, and the last result."""
+    times, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), min(times), out
+
+
+#: Grasps of each size checked against the dense path (every pair; cost grows with this).
+_DENSE_CHECK = 200
 
 
 def main() -> None:
@@ -153,11 +158,12 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=20_000)
     parser.add_argument("--objects", type=int, default=10)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1_000, 10_000, 100_000])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--torch-threads", type=int, default=None, help="torch CPU threads (default: torch's)"
     )
+    parser.add_argument("--no-torch", action="store_true", help="time the NumPy path only")
     args = parser.parse_args()
     if args.torch_threads is not None:
         torch.set_num_threads(args.torch_threads)  # this script's process only
@@ -169,7 +175,7 @@ def main() -> None:
         f"{len(points)} points ({(ids == 0).mean():.0%} table, {args.objects} objects), "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
         f"torch {torch.__version__} with {torch.get_num_threads()} threads; "
-        f"best of {args.repeats}\n"
+        f"median (best) of {args.repeats}\n"
     )
     print("| M | NumPy grasps/s | torch grasps/s | NumPy [s] | torch [s] | collide | empty |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
@@ -177,17 +183,25 @@ def main() -> None:
     for m in args.sizes:
         grasps = sample_grasps(points, normals, ids, m, rng)
         grasps_t = torch.from_numpy(grasps.to_array())
-        t_np, counts = best_time(lambda g=grasps: gsr_counts(points, g), args.repeats)
-        t_torch, counts_t = best_time(
-            lambda g=grasps_t: gsr_counts_torch(points_t, g), args.repeats
-        )
-        if not np.array_equal(counts.collisions, counts_t[0].numpy()):  # type: ignore[union-attr,index]
-            raise RuntimeError(f"NumPy and torch counts differ at M={m}")
+        t_np, best_np, counts = time_runs(lambda g=grasps: gsr_counts(points, g), args.repeats)
+        head = grasps[: min(m, _DENSE_CHECK)]
+        dense = gsr_counts(points, head, method="dense")
+        if not np.array_equal(counts.collisions[: len(head)], dense.collisions):  # type: ignore[union-attr]
+            raise RuntimeError(f"culled and dense counts differ at M={m}")
+        torch_rate, torch_time = "-", "-"
+        if not args.no_torch:
+            t_torch, best_torch, counts_t = time_runs(
+                lambda g=grasps_t: gsr_counts_torch(points_t, g), args.repeats
+            )
+            if not np.array_equal(counts.collisions, counts_t[0].numpy()):  # type: ignore[union-attr,index]
+                raise RuntimeError(f"NumPy and torch counts differ at M={m}")
+            torch_rate = f"{m / t_torch:,.0f} ({m / best_torch:,.0f})"
+            torch_time = f"{t_torch:.3f}"
         collide = (counts.collisions > 0).mean()  # type: ignore[union-attr]
         empty = (counts.closing < DEFAULT_EMPTY_MIN_POINTS).mean()  # type: ignore[union-attr]
         print(
-            f"| {m:,} | {m / t_np:,.0f} | {m / t_torch:,.0f} | {t_np:.3f} | {t_torch:.3f} "
-            f"| {collide:.0%} | {empty:.0%} |"
+            f"| {m:,} | {m / t_np:,.0f} ({m / best_np:,.0f}) | {torch_rate} | {t_np:.3f} "
+            f"| {torch_time} | {collide:.0%} | {empty:.0%} |"
         )
 
 

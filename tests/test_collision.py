@@ -324,3 +324,202 @@ def test_empty_inputs() -> None:
     np.testing.assert_array_equal(
         grasp_collisions(np.zeros((1, 3)), g.to_array()), grasp_collisions(np.zeros((1, 3)), g)
     )
+
+
+# --- exactness of the culling on adversarial inputs ------------------------------------------
+
+#: A gripper whose GSR half extents are powers of two: on axis-aligned grasps with dyadic
+#: centres every grasp-frame coordinate of a dyadic point is computed exactly (in any order of
+#: evaluation), so points can sit exactly on the GSR faces.
+DYADIC = GripperSpec(
+    finger_width=1 / 64, height=1 / 32, finger_length=1 / 16, base_depth=1 / 16,
+    approach_distance=1 / 8,
+)  # fmt: skip
+#: Widths with w/2 + w_f a power of two (the first closes the region between the fingers).
+DYADIC_WIDTHS = (0.0, 1 / 32, 3 / 32, 7 / 32, 8 - 1 / 32)
+AXES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+
+
+def local_reference(
+    local: np.ndarray, widths: np.ndarray, depths: np.ndarray, spec: GripperSpec
+) -> tuple[np.ndarray, np.ndarray]:
+    """Counts from the GSR inequalities evaluated on known grasp-frame coordinates (M, N, 3)."""
+    x, y, z = local[..., 0], np.abs(local[..., 1]), np.abs(local[..., 2])
+    d, half_w = depths[:, None], widths[:, None] / 2
+    slab = z < spec.height / 2
+    tip_side = (x > d - spec.finger_length) & (x <= d)
+    closing = slab & tip_side & (y < half_w)
+    outer = (
+        slab
+        & (y <= half_w + spec.finger_width)
+        & (x >= d - spec.finger_length - spec.base_depth - spec.approach_distance)
+        & (x <= d)
+    )
+    return (outer & ~closing).sum(axis=1), closing.sum(axis=1)
+
+
+def face_coordinates(
+    width: float, depth: float, spec: GripperSpec, eps: float, on_faces: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grasp-frame x, y, z values on every GSR / closing-region face (unless ``on_faces`` is
+    False), +-eps off them and midway between them."""
+    x_faces = depth - np.array(
+        [spec.finger_length + spec.base_depth + spec.approach_distance,
+         spec.finger_length + spec.base_depth, spec.finger_length, 0.0]
+    )  # fmt: skip
+    y_faces = np.array([width / 2, width / 2 + spec.finger_width])
+    y_faces = np.concatenate([y_faces, -y_faces])
+    z_faces = np.array([spec.height / 2, -spec.height / 2])
+
+    def around(faces: np.ndarray) -> np.ndarray:
+        mid = (faces[:, None] + faces[None, :])[np.triu_indices(len(faces), 1)] / 2
+        near = [faces - eps, faces + eps, mid] + ([faces] if on_faces else [])
+        return np.unique(np.concatenate(near))
+
+    return around(x_faces), around(y_faces), np.append(around(z_faces), 0.0)
+
+
+def grid(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    return np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def assert_all_paths(
+    points: np.ndarray, grasps: GraspBatch, spec: GripperSpec, expected: tuple | None
+) -> None:
+    """Culled, dense and auto agree within NumPy and within torch, and equal ``expected``.
+
+    Without ``expected`` (points within round-off of a face) each library's paths must agree
+    with its dense path: culling never changes what the float64 evaluation counts (NumPy and
+    torch may round such points differently).
+    """
+    t_points, t_grasps = torch.from_numpy(points), torch.from_numpy(grasps.to_array())
+    numpy_paths = {
+        m: gsr_counts(points, grasps, spec, method=m) for m in ("culled", "dense", "auto")
+    }
+    torch_paths = {
+        m: tuple(c.numpy() for c in gsr_counts_torch(t_points, t_grasps, spec, method=m))
+        for m in ("culled", "dense")
+    }
+    for lib, results in (("numpy", numpy_paths), ("torch", torch_paths)):
+        ref = expected if expected is not None else results["dense"]
+        for method, (coll, clos) in results.items():
+            np.testing.assert_array_equal(coll, ref[0], err_msg=f"{lib} {method}")
+            np.testing.assert_array_equal(clos, ref[1], err_msg=f"{lib} {method}")
+
+
+def test_culling_exact_for_points_on_faces() -> None:
+    """Points exactly on, just inside and just outside every face, exact arithmetic throughout.
+
+    Axis-aligned grasps (all six approach directions) of the dyadic gripper at dyadic centres,
+    every width from 0 to 8 m, each with the grid of its face coordinates (+-2^-20 m) and
+    dyadic clutter; the patch boxes of the culling then touch the GSR faces exactly.
+    """
+    rng = np.random.default_rng(7)
+    rows, local_sets = [], []
+    for i, (axis, width) in enumerate((a, w) for a in AXES for w in DYADIC_WIDTHS):
+        center = np.array([(i % 5) / 16, (i // 5) / 16 - 0.25, (i % 3) / 32])
+        depth = (1 + i % 3) / 32
+        rows.append([*center, *axis, 0.0, width, depth])
+        local_sets.append(grid(*face_coordinates(width, depth, DYADIC, 2.0**-20)))
+    grasps = GraspBatch.from_array(rows)
+    r = grasps.rotations()
+    assert set(np.unique(r)) <= {-1.0, 0.0, 1.0}  # exact frames
+    world = [loc @ r[k].T + grasps.centers[k] for k, loc in enumerate(local_sets)]
+    clutter = np.round(rng.uniform(-0.5, 0.5, (4000, 3)) * 4096) / 4096  # dyadic
+    points = np.concatenate([*world, clutter])
+    # Exact grasp-frame coordinates of every point for every grasp (a signed permutation).
+    local = np.einsum("mji,mnj->mni", r, points[None] - grasps.centers[:, None, :])
+    expected = local_reference(local, grasps.widths, grasps.depths, DYADIC)
+    assert expected[0].min() > 0 and expected[1][grasps.widths > 0].min() > 0
+    assert_all_paths(points, grasps, DYADIC, expected)
+
+
+def test_culling_exact_near_faces_random_frames() -> None:
+    """Random frames, extreme widths: points 1e-9 m off every face count as the inequalities say,
+    points exactly on a face (within round-off of it) count the same on every path."""
+    rng = np.random.default_rng(11)
+    spec = GripperSpec(finger_width=0.003, height=0.004, approach_distance=0.3)
+    widths = np.array([0.0, 1e-6, 0.002, 0.05, 0.085, 1.5, 20.0])
+    m = len(widths)
+    a = np.column_stack(
+        [
+            rng.uniform(-0.2, 0.2, (m, 3)),
+            rng.normal(size=(m, 3)),
+            rng.uniform(-np.pi, np.pi, m),
+            widths,
+            rng.uniform(-0.01, 0.05, m),
+        ]
+    )
+    grasps = GraspBatch.from_array(a)
+    r = grasps.rotations()
+    near, on = [], []
+    for k in range(m):
+        xs, ys, zs = face_coordinates(widths[k], grasps.depths[k], spec, 1e-9, on_faces=False)
+        sel = rng.random(len(xs) * len(ys) * len(zs)) < 0.5
+        near.append(grid(xs, ys, zs)[sel] @ r[k].T + grasps.centers[k])
+        xs, ys, zs = face_coordinates(widths[k], grasps.depths[k], spec, 0.0)
+        on.append(grid(xs, ys, zs) @ r[k].T + grasps.centers[k])
+    near_points = np.concatenate(near)
+    far = rng.normal(size=(500, 3)) * 1e3  # far away from everything
+    points = np.concatenate([near_points, far])
+    # Reference from the construction: only each grasp's own grid is near its faces; the
+    # other points are classified with a margin far above round-off.
+    local = np.einsum("mji,mnj->mni", r, points[None] - grasps.centers[:, None, :])
+    assert_all_paths(points, grasps, spec, local_reference(local, widths, grasps.depths, spec))
+    # Exactly on the faces: the paths agree with each other (the same float64 evaluation),
+    # for the whole batch and for each grasp alone (the smallest kernel jobs).
+    on_points = np.concatenate([np.concatenate(on), far])
+    assert_all_paths(on_points, grasps, spec, None)
+    for k in range(m):
+        assert_all_paths(on_points, grasps[k : k + 1], spec, None)
+
+
+@pytest.mark.parametrize("offset", [1e6, 1e16])
+def test_culling_exact_far_from_the_origin(offset: float) -> None:
+    """A scene far from the world origin: margins grow with the coordinates' magnitude (at 1e16
+    float64 cannot resolve the gripper, but culled and dense still count the same)."""
+    points, grasps = random_scene(8, 3000, 40)
+    shifted = GraspBatch.from_array(grasps.to_array() + np.r_[offset, -offset, offset, [0] * 6])
+    far_points = points + [offset, -offset, offset]
+    near_origin = np.random.default_rng(8).uniform(-0.2, 0.2, (500, 3))
+    assert_all_paths(np.concatenate([far_points, near_origin]), shifted, S, None)
+    if offset < 1e10:  # still resolvable: compare with the box reference too
+        ref = brute_force(far_points, shifted)
+        counts = gsr_counts(far_points, shifted, method="culled")
+        np.testing.assert_array_equal(counts.collisions, ref[0])
+        np.testing.assert_array_equal(counts.closing, ref[1])
+
+
+def test_culling_keeps_isolated_gsr_corners() -> None:
+    """Lone points at the corners of each GSR box (on its bounding sphere), each its own patch.
+
+    The tightest case of the sphere tests: a corner 1e-9 m inside the box counts, one just
+    outside the slab does not, for grasps of every width far apart from each other.
+    """
+    rng = np.random.default_rng(3)
+    widths = np.array([0.0, 0.01, 0.085, 0.5, 4.0])
+    m = len(widths)
+    a = np.column_stack(
+        [
+            np.arange(m)[:, None] * [1.0, 0.5, -0.25] + rng.uniform(-0.01, 0.01, (m, 3)),
+            rng.normal(size=(m, 3)),
+            rng.uniform(-np.pi, np.pi, m),
+            widths,
+            rng.uniform(0.0, 0.04, m),
+        ]
+    )
+    grasps = GraspBatch.from_array(a)
+    r = grasps.rotations()
+    span = S.finger_length + S.base_depth + S.approach_distance
+    eps = 1e-9
+    corners = []
+    for k in range(m):
+        xs = grasps.depths[k] - np.array([span - eps, eps])
+        ys = np.array([-1.0, 1.0]) * (widths[k] / 2 + S.finger_width - eps)
+        zs = np.array([-1.0, 1.0, -1.0, 1.0]) * S.height / 2 + np.array([eps, -eps, -eps, eps])
+        corners.append(grid(xs, ys, zs) @ r[k].T + grasps.centers[k])
+    points = np.concatenate(corners)
+    local = np.einsum("mji,mnj->mni", r, points[None] - grasps.centers[:, None, :])
+    expected = local_reference(local, widths, grasps.depths, S)
+    np.testing.assert_array_equal(expected[0], 8)  # the 8 corners just inside the slab
+    assert_all_paths(points, grasps, S, expected)
