@@ -181,7 +181,7 @@ class TaskConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (lists instead of tuples), e.g. for reports."""
-        return _plain(dataclasses.asdict(self))
+        return plain_data(dataclasses.asdict(self))
 
     def replace(self, **changes: Any) -> TaskConfig:
         """A copy with whole sections or top-level fields replaced."""
@@ -291,9 +291,10 @@ def _check(ok: bool, where: str, message: str) -> None:
         raise ConfigError(f"{where}: {message}")
 
 
-def _plain(obj: Any) -> Any:
+def plain_data(obj: Any) -> Any:
+    """Nested dicts/lists/tuples as plain JSON/YAML data (tuples become lists)."""
     if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
+        return {k: plain_data(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
+        return [plain_data(v) for v in obj]
     return obj

@@ -117,7 +117,7 @@ from torch.utils.data import Dataset
 
 from ncd_bench.assets import ObjectAsset
 from ncd_bench.collision import grasp_collisions
-from ncd_bench.config import TaskConfig, load_task
+from ncd_bench.config import TaskConfig, load_task, plain_data
 from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
 from ncd_bench.gripper import MAX_WIDTH, ROBOTIQ_2F85, GripperSpec
@@ -307,7 +307,7 @@ class DatagenConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (lists for tuples), as recorded in the manifest."""
-        return _plain(dataclasses.asdict(self))
+        return plain_data(dataclasses.asdict(self))
 
 
 def _require(ok: bool, name: str, message: str) -> None:
@@ -315,12 +315,6 @@ def _require(ok: bool, name: str, message: str) -> None:
         raise ValueError(f"DatagenConfig.{name} {message}")
 
 
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
 
 
 # --- scenes and seeds ------------------------------------------------------------------------
