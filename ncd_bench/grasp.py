@@ -467,6 +467,8 @@ class GraspBatch:
             index = [int(index)]  # keep the 2-D shape; negative ints and IndexError work as usual
         elif not isinstance(index, slice):
             index = np.asarray(index)
+            if index.size == 0 and index.dtype != bool:
+                index = index.astype(np.int64)  # [] comes in as float64: an empty selection
             if index.dtype == bool and index.shape != (len(self),):
                 raise IndexError(f"bool mask must have shape ({len(self)},), got {index.shape}")
         return GraspBatch(self.array[index], self.scores[index], self.object_ids[index])

@@ -296,7 +296,11 @@ class SceneGeometry:
         Objects that were removed, or have fallen below the table top, are left out; an
         object's id is its index in ``scene.objects``.
         """
-        from ncd_bench.scene import OFF_TABLE_Z, TABLE_HALF_EXTENTS  # lazy: imports MuJoCo
+        from ncd_bench.scene import (
+            OFF_TABLE_Z,
+            TABLE_HALF_EXTENTS,
+            TABLE_TOP_Z,
+        )  # lazy: imports MuJoCo
 
         poses = scene.object_poses()
         meshes, ids = [], []
@@ -306,7 +310,7 @@ class SceneGeometry:
                 continue
             meshes.append(scene.mesh_in_world(obj.body))
             ids.append(i)
-        return cls(tuple(meshes), tuple(ids), 0.0, TABLE_HALF_EXTENTS)
+        return cls(tuple(meshes), tuple(ids), TABLE_TOP_Z, TABLE_HALF_EXTENTS)
 
     def collision_points(
         self, spacing: float = 0.003, *, table_margin: float = 0.25, seed: int = 0

@@ -27,6 +27,7 @@ from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
 from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
 from ncd_bench.perception import Observation
+from ncd_bench.scene import TABLE_TOP_Z
 
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
@@ -44,7 +45,7 @@ class PlanContext:
 
     rng: np.random.Generator
     scene: object | None = None
-    table_z: float = 0.0
+    table_z: float = TABLE_TOP_Z
 
 
 @runtime_checkable
@@ -156,7 +157,6 @@ class AntipodalPolicy:
     width_margin: float = 0.012  # opening beyond the contact distance (clears noise and curvature)
     min_depth: float = 0.005
     tip_clearance: float = 0.004  # fingertips stay this far above the table [m]
-    table_z: float = 0.0
 
     def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
         pts = observation.cloud.points.astype(np.float64)
@@ -190,14 +190,19 @@ class AntipodalPolicy:
         y = axis / width[:, None]
         quality = np.minimum(np.einsum("ij,ij->i", -n1, y), np.einsum("ij,ij->i", n2, y))
         centers = 0.5 * (p1 + p2)
-        grasps = self._candidates(centers, y, width + self.width_margin, quality)
+        grasps = self._candidates(centers, y, width + self.width_margin, quality, context.table_z)
         if len(grasps) == 0:
             return grasps
         free = ~grasp_collides(pts, grasps) & ~empty_grasps(pts, grasps)
         return grasps[free].sort_by_score().nms()
 
     def _candidates(
-        self, centers: np.ndarray, y: np.ndarray, width: np.ndarray, quality: np.ndarray
+        self,
+        centers: np.ndarray,
+        y: np.ndarray,
+        width: np.ndarray,
+        quality: np.ndarray,
+        table_z: float,
     ) -> GraspBatch:
         """Approach directions around each closing axis, from above, at several depths."""
         down = np.array([0.0, 0.0, -1.0])
@@ -220,7 +225,7 @@ class AntipodalPolicy:
             R = np.stack([approach[keep], y[keep], np.cross(approach[keep], y[keep])], axis=2)
             # Deepest depth that keeps the fingertips above the table: flat objects need
             # shallow grasps.
-            height = centers[keep, 2] - self.table_z
+            height = centers[keep, 2] - table_z
             max_depth = (height - self.tip_clearance) / np.maximum(vertical[keep], 1e-3)
             for depth in self.depths:
                 d = np.minimum(depth, max_depth)

@@ -29,6 +29,8 @@ from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_r
 
 #: Table top extent in the world frame [m] (scene.xml: a 0.8 x 1.0 m box centred at the origin).
 TABLE_HALF_EXTENTS = (0.4, 0.5)
+#: Height of the table top [m]: the world frame's z = 0 (scene.xml; tests/test_scene.py checks it).
+TABLE_TOP_Z = 0.0
 #: An object whose centre falls below this height has left the table [m].
 OFF_TABLE_Z = -0.02
 #: Object contact parameters: bits (objects = 2, collide with static 1, objects 2, robot 4),

@@ -429,3 +429,8 @@ def test_torch_gradcheck() -> None:
         lambda c, v, p, w, o: torch.cat(contact_points_torch(c, v, p, w, o), dim=-1),
         (centers, approach, angle, width, offset),
     )
+
+
+def test_empty_index_list_selects_nothing() -> None:
+    g = GraspBatch.from_array(np.array([[0, 0, 0, 0, 0, -1, 0, 0.05, 0.02]]))
+    assert len(g[[]]) == 0

@@ -129,3 +129,12 @@ def test_scene_command_writes_every_output(tmp_path: Path) -> None:
     assert points.dtype == np.float32 and points.shape[1] == 3
     cams = json.loads((out / "camera.json").read_text())
     assert len(cams["views"]) == 2 and cams["intrinsics"]["width"] == 640
+
+
+def test_table_top_constant_matches_the_model(pool) -> None:
+    from ncd_bench.scene import TABLE_HALF_EXTENTS, TABLE_TOP_Z
+
+    scene = generate_scene(load_task("smoke"), 0, pool)
+    table = scene.model.geom("table")
+    assert table.pos[2] + table.size[2] == pytest.approx(TABLE_TOP_Z)
+    assert tuple(table.size[:2]) == pytest.approx(TABLE_HALF_EXTENTS)
