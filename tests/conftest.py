@@ -68,3 +68,19 @@ def top_down_pose(position: np.ndarray, yaw: float = 0.0) -> np.ndarray:
     T[:3, :3] = np.column_stack([approach, closing, np.cross(approach, closing)])
     T[:3, 3] = position
     return T
+
+
+def top_down_line(
+    robot: robot_lib.Robot,
+    data: mujoco.MjData,
+    start: np.ndarray,
+    goal: np.ndarray,
+    q: np.ndarray,
+    steps: int = 30,
+) -> np.ndarray:
+    """Joint path of a straight tcp line from ``start`` to ``goal``, approach pointing down."""
+    out = []
+    for s in np.linspace(0, 1, steps):
+        q = robot.ik(data, top_down_pose(start + s * (goal - start)), q)
+        out.append(q)
+    return np.array(out)

@@ -14,7 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from conftest import box_world, top_down_pose
+from conftest import box_world, top_down_line, top_down_pose
 
 from ncd_bench import gripper
 from ncd_bench import robot as robot_lib
@@ -120,15 +120,10 @@ def test_menagerie_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(mena
     pre = tip + np.array([0.0, 0.0, gripper.PREGRASP_DISTANCE])
     lift = tip + np.array([0.0, 0.0, 0.20])
 
-    def line(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.ndarray:
-        out = []
-        for s in np.linspace(0, 1, 30):
-            q = robot.ik(data, top_down_pose(a + s * (b - a)), q)
-            out.append(q)
-        return np.array(out)
-
     robot_lib.move_joints(robot, data, robot.ik(data, top_down_pose(pre), robot_lib.HOME_Q))
-    robot_lib.follow_joint_path(robot, data, line(pre, tip, robot.arm_q(data)), duration=1.0)
+    robot_lib.follow_joint_path(
+        robot, data, top_down_line(robot, data, pre, tip, robot.arm_q(data)), duration=1.0
+    )
     width = robot_lib.close_gripper(robot, data, speed=0.1)
     assert width == pytest.approx(0.05, abs=2e-3)
     # Menagerie's grip is its own: the actuator saturates at its force limit (grip_force unused).
@@ -145,7 +140,9 @@ def test_menagerie_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(mena
 
     z0 = data.xpos[box][2]
     T_tcp_box0 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
-    robot_lib.follow_joint_path(robot, data, line(tip, lift, robot.arm_q(data)), duration=1.5)
+    robot_lib.follow_joint_path(
+        robot, data, top_down_line(robot, data, tip, lift, robot.arm_q(data)), duration=1.5
+    )
     robot_lib.step(model, data, int(1.0 / model.opt.timestep))  # hold 1 s
     T_tcp_box1 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
     assert data.xpos[box][2] - z0 == pytest.approx(0.20, abs=2e-3)

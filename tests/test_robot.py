@@ -6,7 +6,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from conftest import box_world, top_down_pose
+from conftest import box_world, top_down_line, top_down_pose
 
 from ncd_bench import gripper, kinematics
 from ncd_bench import robot as robot_lib
@@ -69,7 +69,10 @@ def test_gripper_geometry_matches_constants() -> None:
     assert 2 * finger.size[0] == pytest.approx(gripper.FINGER_LENGTH)
     tendon_range = model.joint("2f85/left_finger_joint").range
     assert 2 * tendon_range[1] == pytest.approx(gripper.MAX_WIDTH)
-    total = sum(model.body(n).mass[0] for n in ("2f85/gripper_base", "2f85/left_finger", "2f85/right_finger"))
+    total = sum(
+        model.body(n).mass[0]
+        for n in ("2f85/gripper_base", "2f85/left_finger", "2f85/right_finger")
+    )
     assert total == pytest.approx(gripper.GRIPPER_MASS)
 
 
@@ -96,7 +99,9 @@ def test_cartesian_tracking_within_1mm() -> None:
 
     def record(d: mujoco.MjData) -> bool:
         p = robot.T_world_tcp(d)[:3, 3]
-        deviation.append(np.linalg.norm(np.cross(p - start, goal - start)) / np.linalg.norm(goal - start))
+        deviation.append(
+            np.linalg.norm(np.cross(p - start, goal - start)) / np.linalg.norm(goal - start)
+        )
         return False
 
     robot_lib.follow_joint_path(robot, data, np.array(path), duration=1.5, callback=record)
@@ -118,15 +123,10 @@ def test_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(grip_force: fl
     pre = tip + np.array([0.0, 0.0, gripper.PREGRASP_DISTANCE])
     lift = tip + np.array([0.0, 0.0, 0.20])
 
-    def line(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.ndarray:
-        out = []
-        for s in np.linspace(0, 1, 30):
-            q = robot.ik(data, top_down_pose(a + s * (b - a)), q)
-            out.append(q)
-        return np.array(out)
-
     robot_lib.move_joints(robot, data, robot.ik(data, top_down_pose(pre), robot_lib.HOME_Q))
-    robot_lib.follow_joint_path(robot, data, line(pre, tip, robot.arm_q(data)), duration=1.0)
+    robot_lib.follow_joint_path(
+        robot, data, top_down_line(robot, data, pre, tip, robot.arm_q(data)), duration=1.0
+    )
     width = robot_lib.close_gripper(robot, data, speed=0.1)
     assert width == pytest.approx(0.05, abs=2e-3)
     # The servo squeezes with the configured grip force.
@@ -135,7 +135,9 @@ def test_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(grip_force: fl
     box = model.body("box").id
     z0 = data.xpos[box][2]
     T_tcp_box0 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
-    robot_lib.follow_joint_path(robot, data, line(tip, lift, robot.arm_q(data)), duration=1.5)
+    robot_lib.follow_joint_path(
+        robot, data, top_down_line(robot, data, tip, lift, robot.arm_q(data)), duration=1.5
+    )
     robot_lib.step(model, data, int(1.0 / model.opt.timestep))  # hold 1 s
     T_tcp_box1 = np.linalg.inv(robot.T_world_tcp(data)) @ np.r_[data.xpos[box], 1.0]
     assert data.xpos[box][2] - z0 == pytest.approx(0.20, abs=2e-3)
