@@ -121,7 +121,14 @@ from ncd_bench.config import TaskConfig, load_task, plain_data
 from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
 from ncd_bench.gripper import MAX_WIDTH, ROBOTIQ_2F85, GripperSpec
-from ncd_bench.labels import GraspLabels, LabelConfig, SceneGeometry, label_scene, line_mesh_hits
+from ncd_bench.labels import (
+    GraspLabels,
+    LabelConfig,
+    SceneGeometry,
+    gsr_lowest_z,
+    label_scene,
+    line_mesh_hits,
+)
 from ncd_bench.perception import Camera
 from ncd_bench.scene import SceneGenerationError, generate_scene, load_task_assets
 
@@ -315,8 +322,6 @@ def _require(ok: bool, name: str, message: str) -> None:
         raise ValueError(f"DatagenConfig.{name} {message}")
 
 
-
-
 # --- scenes and seeds ------------------------------------------------------------------------
 
 
@@ -384,7 +389,7 @@ class _ExactCollider:
         self.evaluated += len(batch)
         if len(batch) == 0:
             return hit
-        reaches_table = _gsr_lowest_z(batch, spec) <= self.table_z + _TABLE_EPS
+        reaches_table = gsr_lowest_z(batch, spec) <= self.table_z + _TABLE_EPS
         for frac in _COLLISION_LEVELS:
             for pts, only_reaching in ((self.upper, False), (self.low, True)):
                 # Only grasps still undecided *now*: assigning a later test's result to a grasp
@@ -428,17 +433,6 @@ def _grown(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[GraspBat
         approach_distance=spec.approach_distance + 2 * grow,
     )
     return GraspBatch.from_array(a), grown
-
-
-def _gsr_lowest_z(grasps: GraspBatch, spec: GripperSpec) -> FloatArray:
-    """Lowest world z of each grasp's GSR (the corners of its grasp-frame bounding box)."""
-    r = grasps.rotations()
-    back = grasps.depths - spec.finger_length - spec.base_depth - spec.approach_distance
-    half_y = grasps.widths / 2 + spec.finger_width
-    lo = np.stack([back, -half_y, np.full(len(grasps), -spec.height / 2)], axis=1)
-    hi = np.stack([grasps.depths, half_y, np.full(len(grasps), spec.height / 2)], axis=1)
-    rz = r[:, 2, :]  # world z of the three grasp axes
-    return grasps.centers[:, 2] + np.minimum(rz * lo, rz * hi).sum(axis=1)
 
 
 # --- per-point labels ------------------------------------------------------------------------

@@ -90,6 +90,7 @@ __all__ = [
     "evaluate_grasps",
     "fibonacci_views",
     "force_closure_mu",
+    "gsr_lowest_z",
     "label_scene",
     "label_scenes",
     "line_mesh_hits",
@@ -666,7 +667,7 @@ def force_closure_mu(
 # --- collision -------------------------------------------------------------------------------
 
 
-def _gsr_min_z(grasps: GraspBatch, spec: GripperSpec) -> FloatArray:
+def gsr_lowest_z(grasps: GraspBatch, spec: GripperSpec) -> FloatArray:
     """Lowest world z of each grasp's GSR bounding box (grasp-frame axis-aligned)."""
     r = grasps.rotations()
     span = spec.finger_length + spec.base_depth + spec.approach_distance
@@ -700,7 +701,7 @@ def _collides(
         return hit
     # Subsets are taken per part (each randomly permuted), so every level thins every object
     # uniformly; the last level is all points, which makes the result exact.
-    needs_table = _gsr_min_z(grasps, spec) <= table_z + _TABLE_EPS
+    needs_table = gsr_lowest_z(grasps, spec) <= table_z + _TABLE_EPS
     for frac in _COLLISION_LEVELS:
         obj_pts = np.concatenate(
             [np.zeros((0, 3))] + [p[: math.ceil(len(p) * frac)] for p in parts.objects]
