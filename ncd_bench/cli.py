@@ -133,6 +133,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true", help="regenerate every shard")
     p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
 
+    p = sub.add_parser("train", help="train the NCD grasp network on datagen shards")
+    p.add_argument("config", type=Path, help="training YAML (e.g. tasks/train/ncd.yaml)")
+    p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
+    p.add_argument("--epochs", type=int, default=None, help="override epochs")
+    p.add_argument("--data", default=None, help="override data (relative to the config)")
+    p.add_argument("--out", default=None, help="override out (relative to the config)")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this long")
+    p.add_argument("--install", type=Path, default=None, help="copy the final weights here")
+
     p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
     _add_task_arg(p)
     p.add_argument("--policy", action="append", required=True, dest="policies")
@@ -193,6 +202,25 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         print(
             f"{m['totals']['scenes']} shards, {len(m['failed'])} failed scenes -> {manifest_path}"
         )
+        return 0
+    if args.command == "train":
+        import shutil
+
+        from ncd_bench.models.train import load_train_config, train
+
+        cfg, base = load_train_config(
+            args.config,
+            epochs=args.epochs,
+            data=args.data,
+            out=args.out,
+            max_minutes=args.max_minutes,
+        )
+        final = train(cfg, base, resume=args.resume)
+        print(f"weights -> {final}")
+        if args.install is not None:
+            args.install.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(final, args.install)
+            print(f"installed -> {args.install}")
         return 0
     if args.command == "eval-ap":
         from ncd_bench.evaluation import evaluate_ap_task

@@ -280,6 +280,23 @@ class OraclePolicy:
         return grasps.with_scores(score).sort_by_score().nms()
 
 
+# The learned policies load torch weights: imported on first use, not with this module.
+@register_policy("ncd")
+def _ncd_policy() -> Policy:
+    """The paper's method: detector x Neural Collision Detection (``ncd_bench.models``)."""
+    from ncd_bench.models.policy import LearnedPolicy
+
+    return LearnedPolicy(name="ncd", use_ncd=True)
+
+
+@register_policy("grasp-only")
+def _grasp_only_policy() -> Policy:
+    """The paper's baseline: the same detector, ranked by s_grasp without NCD."""
+    from ncd_bench.models.policy import LearnedPolicy
+
+    return LearnedPolicy(name="grasp-only", use_ncd=False)
+
+
 __all__ = [
     "AntipodalPolicy",
     "OraclePolicy",

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Literal, NamedTuple, Protocol
 import numpy as np
 import numpy.typing as npt
 import torch
+from scipy.spatial import cKDTree
 
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch, contact_points_torch
 from ncd_bench.gripper import GSR_HEIGHT
@@ -379,6 +380,9 @@ class PointCloudSDF:
         normals: ``(N, 3)`` outward normals (normalized here).
         k: neighbours averaged per query (1 = nearest point only; larger smooths noise).
         chunk_elems: size bound of one distance block in the search (memory, not results).
+        search: ``"brute"`` (blocked torch search, runs on the queries' device) or ``"kdtree"``
+            (SciPy's cKDTree on the CPU, built once: much faster for many queries on a CPU,
+            e.g. the regularizers of a training step). Same neighbours up to distance ties.
     """
 
     def __init__(
@@ -387,6 +391,7 @@ class PointCloudSDF:
         normals: npt.ArrayLike | torch.Tensor,
         k: int = 1,
         chunk_elems: int = _CHUNK_ELEMS,
+        search: Literal["brute", "kdtree"] = "brute",
     ) -> None:
         pts = torch.as_tensor(np.asarray(points, dtype=np.float64)).reshape(-1, 3)
         nrm = torch.as_tensor(np.asarray(normals, dtype=np.float64)).reshape(-1, 3)
@@ -401,10 +406,13 @@ class PointCloudSDF:
             raise ValueError("normals must be non-zero")
         if k < 1 or chunk_elems < 1:
             raise ValueError(f"k and chunk_elems must be positive, got {k}, {chunk_elems}")
+        if search not in ("brute", "kdtree"):
+            raise ValueError(f"search must be 'brute' or 'kdtree', got {search!r}")
         self.points = pts
         self.normals = nrm / length
         self.k = int(k)
         self.chunk_elems = int(chunk_elems)
+        self._tree = cKDTree(pts.numpy()) if search == "kdtree" else None
 
     @classmethod
     def from_cloud(cls, cloud: object, k: int = 1) -> PointCloudSDF:
@@ -418,6 +426,11 @@ class PointCloudSDF:
         """Indices ``(..., k)`` of the nearest cloud points to ``(..., 3)`` queries."""
         # The search runs on the queries' device (a GPU during training) in float64.
         q = points.detach().reshape(-1, 3).to(torch.float64)
+        if self._tree is not None:
+            k = min(self.k, len(self))
+            _, found = self._tree.query(q.cpu().numpy(), k=k)
+            idx = torch.as_tensor(np.asarray(found, dtype=np.int64).reshape(-1, k), device=q.device)
+            return idx.reshape(*points.shape[:-1], k)
         idx = _knn_indices(q, self.points.to(q.device), self.k, self.chunk_elems)
         return idx.reshape(*points.shape[:-1], idx.shape[-1])
 

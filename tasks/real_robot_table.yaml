@@ -7,6 +7,10 @@ description: "UR10 + 2F-85, 20 scenes x 5 objects, 5 attempts per scene (paper S
 objects:
   set: auto
   count: 5
+  # Held out of the learned policies' training data (ncd-bench datagen skips them); results are
+  # reported per split. Names of the procedural set: with YCB imported, every YCB object is
+  # novel to the shipped weights (they were trained on the procedural set only).
+  novel: [mug, spatula, fruit_orange, can_tuna, blob_long, box_pudding]
 placement:
   mode: pile
   region: [[-0.12, -0.12], [0.12, 0.12]]

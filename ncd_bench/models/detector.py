@@ -1,0 +1,204 @@
+"""The GSNet-style grasp detector heads (paper Section III-A, after Wang et al.'s GSNet).
+
+From the backbone's feature fields to grasps, in four steps:
+
+1. **Point head**: per observed point, objectness (on an object, not the table) and graspness
+   (how many good grasps approach the object there, :mod:`ncd_bench.datagen`).
+2. **Seeds**: farthest-point sampling among the graspable points (objectness and high graspness).
+3. **View head**: per seed, a score for each of the 300 approach views (Fibonacci sphere,
+   :func:`ncd_bench.labels.fibonacci_views`; the approach is minus the view direction).
+4. **Cylinder grouping + operation head**: for a seed and a view, the cloud points in a cylinder
+   along the approach (radius 5 cm, 2 cm above to 4 cm below the seed, GSNet's sizes) in the
+   view's frame go through a small PointNet; the local feature, fused with the seed's backbone
+   feature, gives for each of 12 in-plane angles x 4 depths the grasp score ``s_grasp``, the
+   width ``w`` and the offset ``t`` of the grasp centre below the seed along the approach
+   (``x = seed + t v``; the labels' centre lies on that axis, see ``label_grasp_points``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from ncd_bench.grasp import rotations_torch
+from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.labels import fibonacci_views
+from ncd_bench.models.backbone import GridSpec, sample_field
+
+__all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]
+
+#: Scale of the offset t and the width w in the network's outputs [m] (outputs in ~[0, 1]).
+OFFSET_SCALE = 0.05
+WIDTH_SCALE = MAX_WIDTH
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Sizes of the detector heads (defaults: GSNet's grid of views, angles and depths).
+
+    Attributes:
+        num_views: Approach views on the Fibonacci sphere.
+        num_angles: In-plane angles over ``[0, pi)``.
+        depths: Grasp depths [m].
+        point_channels: Channels of the per-point feature.
+        cylinder_radius: Radius of the grouping cylinder [m].
+        cylinder_height: ``(above, below)`` the seed along the approach [m].
+        cylinder_samples: Neighbours grouped per cylinder.
+        local_channels: Channels of the cylinder PointNet's output.
+    """
+
+    num_views: int = 300
+    num_angles: int = 12
+    depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
+    point_channels: int = 64
+    cylinder_radius: float = 0.05
+    cylinder_height: tuple[float, float] = (0.02, 0.04)
+    cylinder_samples: int = 48
+    local_channels: int = 128
+
+    @property
+    def num_bins(self) -> int:
+        """Operation-head bins per (seed, view): angles x depths."""
+        return self.num_angles * len(self.depths)
+
+
+def mlp(sizes: tuple[int, ...], last_relu: bool = False) -> nn.Sequential:
+    """Linear + ReLU layers of the given sizes (no ReLU after the last unless asked)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_relu:
+            layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+def farthest_point_sampling(points: torch.Tensor, k: int, start: int = 0) -> torch.Tensor:
+    """Indices of ``k`` farthest-point-sampled points of ``(N, 3)`` (deterministic from
+    ``start``); all indices when ``N <= k``."""
+    n = points.shape[0]
+    if n <= k:
+        return torch.arange(n)
+    chosen = torch.empty(k, dtype=torch.long)
+    dist = torch.full((n,), math.inf, dtype=points.dtype)
+    idx = start
+    for i in range(k):
+        chosen[i] = idx
+        dist = torch.minimum(dist, ((points - points[idx]) ** 2).sum(1))
+        idx = int(torch.argmax(dist))
+    return chosen
+
+
+class GraspHeads(nn.Module):
+    """Point head, view head, cylinder grouping and operation head (module docstring)."""
+
+    def __init__(self, cfg: DetectorConfig, grid: GridSpec, field_channels: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.grid = grid
+        c = cfg.point_channels
+        # per point: fields at the point, its normal and height
+        self.point_mlp = mlp((field_channels + 4, c, c), last_relu=True)
+        self.point_head = mlp((c, 32, 2))  # objectness logit, graspness
+        self.view_head = mlp((c, 128, cfg.num_views))
+        self.local_mlp = mlp((6, 64, cfg.local_channels), last_relu=True)
+        self.op_head = mlp((cfg.local_channels + c, 256, 256, 3 * cfg.num_bins))
+        views = torch.as_tensor(fibonacci_views(cfg.num_views), dtype=torch.float32)
+        self.register_buffer("views", views, persistent=False)
+        self.register_buffer(
+            "angles",
+            torch.arange(cfg.num_angles, dtype=torch.float32) * (math.pi / cfg.num_angles),
+            persistent=False,
+        )
+        self.register_buffer(
+            "depths", torch.tensor(cfg.depths, dtype=torch.float32), persistent=False
+        )
+
+    # --- per point --------------------------------------------------------------------------
+
+    def point_features(
+        self, fields: tuple[torch.Tensor, ...], points: torch.Tensor, normals: torch.Tensor
+    ) -> torch.Tensor:
+        """``(N, point_channels)`` features of the observed points."""
+        f = torch.cat([sample_field(fld, points, self.grid) for fld in fields], dim=1)
+        height = (points[:, 2:3] - self.grid.origin[2]) / self.grid.extent[2]
+        return self.point_mlp(torch.cat([f, normals, height], dim=1))
+
+    def point_scores(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Objectness logits ``(N,)`` and graspness ``(N,)`` (regression, ~[0, 1])."""
+        out = self.point_head(features)
+        return out[:, 0], out[:, 1]
+
+    def view_scores(self, seed_features: torch.Tensor) -> torch.Tensor:
+        """``(S, num_views)`` view scores (regression of the best grasp quality per view)."""
+        return self.view_head(seed_features)
+
+    # --- cylinder grouping and operation head -----------------------------------------------
+
+    def group(
+        self,
+        points: torch.Tensor,
+        normals: torch.Tensor,
+        seeds: torch.Tensor,
+        approach: torch.Tensor,
+    ) -> torch.Tensor:
+        """Local PointNet features ``(S, local_channels)`` of the cylinders at the seeds.
+
+        Args:
+            points, normals: ``(N, 3)`` observed cloud.
+            seeds: ``(S, 3)`` seed points.
+            approach: ``(S, 3)`` approach vectors (the cylinders' axes).
+        """
+        cfg = self.cfg
+        rot = rotations_torch(approach, torch.zeros_like(approach[:, 0]))  # (S, 3, 3)
+        above, below = cfg.cylinder_height
+        reach = math.hypot(cfg.cylinder_radius, max(above, below))
+        k = min(cfg.cylinder_samples, points.shape[0])
+        with torch.no_grad():
+            dist = torch.cdist(seeds, points)  # (S, N)
+            near_d, near = torch.topk(dist, k, dim=1, largest=False)
+        rel = points[near] - seeds[:, None, :]  # (S, k, 3)
+        local = torch.einsum("sji,skj->ski", rot, rel)  # grasp frame, x along the approach
+        n_local = torch.einsum("sji,skj->ski", rot, normals[near])
+        inside = (
+            (near_d <= reach)
+            & (local[..., 0] >= -above)
+            & (local[..., 0] <= below)
+            & (local[..., 1:].norm(dim=-1) <= cfg.cylinder_radius)
+        )
+        feats = self.local_mlp(torch.cat([local / cfg.cylinder_radius, n_local], dim=-1))
+        # ReLU features are >= 0: zeroing the outside points keeps them out of the max.
+        feats = feats * inside[..., None].to(feats.dtype)
+        return feats.max(dim=1).values
+
+    def operation(
+        self, local: torch.Tensor, seed_features: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Scores, widths [m] and offsets [m], each ``(S, num_angles, num_depths)``."""
+        out = self.op_head(torch.cat([local, seed_features], dim=1))
+        s, w, t = out.view(-1, 3, self.cfg.num_angles, len(self.cfg.depths)).unbind(1)
+        return s, w * WIDTH_SCALE, t * OFFSET_SCALE
+
+    def grasps(
+        self,
+        seeds: torch.Tensor,
+        approach: torch.Tensor,
+        widths: torch.Tensor,
+        offsets: torch.Tensor,
+    ) -> torch.Tensor:
+        """``(S, A, D, 9)`` grasps of every bin: ``x = seed + t v``, the bin's angle and depth."""
+        s, a, d = widths.shape
+        v = approach / approach.norm(dim=-1, keepdim=True)
+        x = seeds[:, None, None, :] + offsets[..., None] * v[:, None, None, :]
+        v = v[:, None, None, :].expand(s, a, d, 3)
+        phi = self.angles.to(x.dtype)[None, :, None].expand(s, a, d)
+        depth = self.depths.to(x.dtype)[None, None, :].expand(s, a, d)
+        return torch.cat([x, v, phi[..., None], widths[..., None], depth[..., None]], dim=-1)
+
+
+def view_index(views: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """Index of the view nearest to ``-approach`` for each ``(M, 3)`` approach."""
+    return np.argmax(-approach @ views.T, axis=1)

@@ -1,0 +1,204 @@
+"""The training loss of the paper's eq. 16, on one scene::
+
+    L = lambda0 L_grasp + lambda L_collision + alpha (L_ffc + L_sym) + beta L_sa
+
+* ``L_grasp``: the GSNet-style detector terms (:mod:`ncd_bench.models.targets`): objectness
+  (BCE), graspness, view scores, operation scores (smooth L1), and widths and centre offsets of
+  the good bins (smooth L1, in units of :data:`~ncd_bench.models.detector.WIDTH_SCALE` /
+  :data:`~ncd_bench.models.detector.OFFSET_SCALE`).
+* ``L_collision`` (eq. 6): binary cross-entropy of ``f(z, G)`` against the exact label
+  ``C(P, G) == 0`` on ``ncd_pairs`` of the scene's NCD pairs.
+* the regularizers (eqs. 11-15, :func:`ncd_bench.regularizers.regularization`) of the grasps the
+  operation head predicts for ``reg_seeds`` seeds at their teacher views (every angle and
+  depth bin), against the observed cloud (normals and signed distances of the nearest points)
+  and the seed's object centroid (mean of its observed points). The per-grasp term is weighted
+  by the grasp's predicted score ``s_grasp`` (clamped to [0, 1]), so a grasp that violates
+  force closure, symmetry or surface alignment is pushed down in rank, and the width and centre
+  of a highly scored grasp are pulled towards symmetric, on-surface contacts. The weights
+  ``alpha``, ``beta`` and the switches come from :class:`~ncd_bench.regularizers.RegularizerConfig`.
+
+Every term can be switched off (:class:`LossConfig`), for the ablations of the paper's Table II.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ncd_bench.models.detector import OFFSET_SCALE, WIDTH_SCALE
+from ncd_bench.models.network import NCDGraspNet
+from ncd_bench.models.targets import GRASPNESS_SCALE, SceneTargets
+from ncd_bench.regularizers import PointCloudSDF, RegularizerConfig, regularization
+
+__all__ = ["LossConfig", "scene_loss"]
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights, switches and sample sizes of eq. 16 (defaults: the paper's weights).
+
+    Attributes:
+        lambda_grasp: ``lambda0``.
+        lambda_collision: ``lambda``.
+        use_grasp: train the detector heads.
+        use_collision: train the NCD.
+        use_regularizers: add the regularizer terms (each one also has its own switch in
+            ``regularizers``).
+        regularizers: ``alpha``, ``beta``, ``c_f``, ``d1``, ``d2`` and per-term switches.
+        num_points: Observed points per scene and step.
+        num_seeds: Seeds per scene and step.
+        graspable_seed_fraction: Seeds drawn among points of positive graspness (the rest
+            among all object points).
+        ncd_pairs: NCD pairs per scene and step.
+        reg_seeds: Seeds whose predicted grasps get the regularizers.
+    """
+
+    lambda_grasp: float = 1.0
+    lambda_collision: float = 1.0
+    use_grasp: bool = True
+    use_collision: bool = True
+    use_regularizers: bool = True
+    regularizers: RegularizerConfig = field(default_factory=RegularizerConfig)
+    num_points: int = 8192
+    num_seeds: int = 256
+    graspable_seed_fraction: float = 0.7
+    ncd_pairs: int = 2048
+    reg_seeds: int = 48
+
+
+def _sample_seeds(
+    arrays: dict[str, np.ndarray], keep: np.ndarray, cfg: LossConfig, rng: np.random.Generator
+) -> np.ndarray:
+    """Seed indices into the kept points: object points, mostly graspable ones."""
+    obj = arrays["objectness"][keep] > 0
+    graspable = np.nonzero(obj & (arrays["graspness"][keep] > 0))[0]
+    anywhere = np.nonzero(obj)[0]
+    if len(anywhere) == 0:
+        return np.zeros(0, dtype=np.int64)
+    n_g = min(len(graspable), int(round(cfg.num_seeds * cfg.graspable_seed_fraction)))
+    pick_g = rng.choice(graspable, n_g, replace=False) if n_g else np.zeros(0, dtype=np.int64)
+    pick_a = rng.choice(anywhere, cfg.num_seeds - n_g, replace=len(anywhere) < cfg.num_seeds - n_g)
+    return np.concatenate([pick_g, pick_a]).astype(np.int64)
+
+
+def scene_loss(
+    model: NCDGraspNet,
+    arrays: dict[str, np.ndarray],
+    targets: SceneTargets,
+    cfg: LossConfig,
+    rng: np.random.Generator,
+    device: torch.device | str = "cpu",
+) -> dict[str, torch.Tensor]:
+    """Loss terms of one scene (module docstring); ``"total"`` is eq. 16.
+
+    Args:
+        model: the network (training mode).
+        arrays: the scene's shard (:func:`ncd_bench.datagen.load_shard`).
+        targets: its label lookups.
+        cfg: weights and sizes.
+        rng: draws the points, seeds, teacher views and NCD pairs of this step.
+        device: where to compute.
+    """
+    n_all = len(arrays["points"])
+    keep = np.sort(rng.choice(n_all, min(cfg.num_points, n_all), replace=False))
+    pts_np = arrays["points"][keep].astype(np.float32)
+    nrm_np = arrays["normals"][keep].astype(np.float32)
+    pts = torch.from_numpy(pts_np).to(device)
+    nrm = torch.from_numpy(nrm_np).to(device)
+    fields = model.fields(pts, nrm)
+    zero = pts.new_zeros(())
+    out: dict[str, torch.Tensor] = {}
+    heads = model.heads
+
+    # --- L_grasp -------------------------------------------------------------------------
+    seeds_i = _sample_seeds(arrays, keep, cfg, rng)
+    need_heads = (cfg.use_grasp or cfg.use_regularizers) and len(seeds_i) > 0
+    if need_heads:
+        feats = heads.point_features(fields, pts, nrm)
+        tg = targets.seeds(pts_np, seeds_i, rng)
+        seed_feat = feats[torch.from_numpy(seeds_i).to(device)]
+        approach = -heads.views[torch.from_numpy(tg.teacher_view).to(device)]
+        seeds = pts[torch.from_numpy(seeds_i).to(device)]
+        local = heads.group(pts, nrm, seeds, approach)
+        score, width, offset = heads.operation(local, seed_feat)
+    if cfg.use_grasp and need_heads:
+        obj_logit, gness = heads.point_scores(feats)
+        obj_t = torch.from_numpy(arrays["objectness"][keep].astype(np.float32)).to(device)
+        g_t = torch.from_numpy(
+            np.minimum(arrays["graspness"][keep] / GRASPNESS_SCALE, 1.0).astype(np.float32)
+        ).to(device)
+        out["objectness"] = F.binary_cross_entropy_with_logits(obj_logit, obj_t)
+        out["graspness"] = F.smooth_l1_loss(gness, g_t, beta=0.1) * 10
+        vs = heads.view_scores(seed_feat)
+        vm = torch.from_numpy(tg.view_mask).to(device)
+        vt = torch.from_numpy(tg.view_target).to(device)
+        out["view"] = _masked_l1(vs, vt, vm) * 10
+        sm = torch.from_numpy(tg.score_mask).to(device)
+        gm = torch.from_numpy(tg.good_mask).to(device)
+        out["score"] = _masked_l1(score, torch.from_numpy(tg.score).to(device), sm) * 10
+        out["width"] = (
+            _masked_l1(width / WIDTH_SCALE, torch.from_numpy(tg.width).to(device) / WIDTH_SCALE, gm)
+            * 10
+        )
+        out["offset"] = (
+            _masked_l1(
+                offset / OFFSET_SCALE, torch.from_numpy(tg.offset).to(device) / OFFSET_SCALE, gm
+            )
+            * 10
+        )
+        l_grasp = sum(
+            out[k] for k in ("objectness", "graspness", "view", "score", "width", "offset")
+        )
+    else:
+        l_grasp = zero
+    out["grasp"] = l_grasp
+
+    # --- L_collision (eq. 6) ------------------------------------------------------------------
+    if cfg.use_collision:
+        k_all = len(arrays["ncd_grasps"])
+        pick = rng.choice(k_all, min(cfg.ncd_pairs, k_all), replace=False)
+        g = torch.from_numpy(arrays["ncd_grasps"][pick].astype(np.float32)).to(device)
+        free = torch.from_numpy(1.0 - arrays["ncd_collision"][pick].astype(np.float32)).to(device)
+        logits = model.ncd(fields, g)
+        out["collision"] = F.binary_cross_entropy_with_logits(logits, free)
+        with torch.no_grad():
+            out["collision_acc"] = ((logits > 0).float() == free).float().mean()
+    else:
+        out["collision"] = zero
+
+    # --- regularizers (eqs. 11-15) ------------------------------------------------------------
+    rc = cfg.regularizers
+    if cfg.use_regularizers and need_heads and (rc.use_ffc or rc.use_sym or rc.use_sa):
+        r = min(cfg.reg_seeds, len(seeds_i))
+        grasps = heads.grasps(seeds[:r], approach[:r], width[:r], offset[:r]).reshape(-1, 9)
+        weight = score[:r].reshape(-1).clamp(0.0, 1.0)
+        obj_ids = arrays["point_object_id"][keep]
+        seed_obj = obj_ids[seeds_i[:r]]
+        centroids = np.zeros((r, 3), dtype=np.float32)
+        for oid in np.unique(seed_obj):
+            centroids[seed_obj == oid] = pts_np[obj_ids == oid].mean(axis=0)
+        nb = heads.cfg.num_bins
+        c = torch.from_numpy(np.repeat(centroids, nb, axis=0)).to(device)
+        sdf = PointCloudSDF(pts_np, nrm_np, search="kdtree")
+        terms = regularization(grasps.double(), sdf=sdf, centroids=c.double(), cfg=rc)
+        w = weight.double()
+        out["ffc"] = (w * terms["ffc"]).mean().float()
+        out["sym"] = (w * terms["sym"]).mean().float()
+        out["sa"] = (w * terms["sa"]).mean().float()
+        out["reg"] = (w * terms["reg"]).mean().float()
+    else:
+        out["ffc"] = out["sym"] = out["sa"] = out["reg"] = zero
+
+    out["total"] = (
+        cfg.lambda_grasp * out["grasp"] + cfg.lambda_collision * out["collision"] + out["reg"]
+    )
+    return out
+
+
+def _masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    if not bool(mask.any()):
+        return pred.sum() * 0.0
+    return F.smooth_l1_loss(pred[mask], target[mask], beta=0.1)

@@ -1,0 +1,146 @@
+"""Neural Collision Detection (paper Section III-B, eq. 6): ``f(z, G)`` in ``(0, 1)``.
+
+``f`` is the probability that grasp ``G = (x, v, phi, w, d)`` is collision-free in the scene
+encoded by ``z``. As in the paper, ``x``, ``v`` and ``phi`` go through a positional encoding with
+8 frequencies, ``w`` and ``d`` enter raw, everything is concatenated with the scene latent and
+decoded by an MLP with hidden layers ``(360, 512, 512, 256)`` and a sigmoid.
+
+**The latent z (a documented deviation).** The paper feeds the "global features" of its sparse
+ResUNet18. A single vector per scene cannot say *where* the free space is at millimetre scale,
+and the paper's own backbone features are per-location anyway. Here ``z(G)`` is the backbone's
+two feature fields (:mod:`ncd_bench.models.backbone`) read at :data:`NUM_KEYPOINTS` points of the
+grasp's own Grasp Safety Region (the fingers, the palm, the approach path, the centre; see
+:func:`gsr_keypoints`), so the decoder sees the scene exactly where the gripper would be. The
+fields are computed once per scene; each grasp then costs only the interpolation and the MLP,
+which keeps ``f`` cheap and differentiable in ``G`` (the keypoints move with ``G``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from ncd_bench.grasp import GRASP_ARRAY_LEN, rotations_torch
+from ncd_bench.gripper import (
+    DEPTH_RANGE,
+    FINGER_LENGTH,
+    FINGER_WIDTH,
+    GSR_BASE_DEPTH,
+    MAX_WIDTH,
+    PREGRASP_DISTANCE,
+)
+from ncd_bench.models.backbone import GridSpec, sample_field
+
+__all__ = ["NUM_KEYPOINTS", "NeuralCollisionDetector", "gsr_keypoints", "positional_encoding"]
+
+
+def positional_encoding(x: torch.Tensor, num_frequencies: int) -> torch.Tensor:
+    """``gamma(x) = (x, sin(2^k pi x), cos(2^k pi x))_{k < L}`` per channel (NeRF's encoding).
+
+    ``(..., C)`` -> ``(..., C (1 + 2 L))``; inputs are expected in about ``[-1, 1]``.
+    """
+    freqs = (2.0 ** torch.arange(num_frequencies, dtype=x.dtype, device=x.device)) * math.pi
+    angles = x.unsqueeze(-1) * freqs  # (..., C, L)
+    enc = torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1).flatten(-2)
+    return torch.cat([x, enc], dim=-1)
+
+
+def _keypoint_table() -> tuple[list[tuple[float, float, float]], int]:
+    # Grasp-frame keypoints as (x relative to the fingertips d, y side factor, y offset): the
+    # point is (d + dx, side * (w / 2 + off), 0). Side 0 is the grasp axis.
+    mid = FINGER_WIDTH / 2
+    palm = -FINGER_LENGTH - GSR_BASE_DEPTH / 2
+    approach = -FINGER_LENGTH - GSR_BASE_DEPTH
+    rows = [
+        (0.0, -1, mid),  # fingertips
+        (0.0, 1, mid),
+        (-FINGER_LENGTH / 2, -1, mid),  # finger middles
+        (-FINGER_LENGTH / 2, 1, mid),
+        (-FINGER_LENGTH, -1, mid),  # finger roots
+        (-FINGER_LENGTH, 1, mid),
+        (palm, -1, mid),  # palm: both ends and the middle
+        (palm, 0, 0.0),
+        (palm, 1, mid),
+        (approach - PREGRASP_DISTANCE / 3, 0, 0.0),  # the path swept from the pre-grasp pose
+        (approach - 2 * PREGRASP_DISTANCE / 3, 0, 0.0),
+    ]
+    return rows, len(rows) + 1  # + the centre
+
+
+_KEYPOINTS, NUM_KEYPOINTS = _keypoint_table()
+
+
+def gsr_keypoints(grasps: torch.Tensor) -> torch.Tensor:
+    """World positions ``(M, NUM_KEYPOINTS, 3)`` of the keypoints of ``(M, 9)`` grasps.
+
+    The centre, then the fingertips, finger middles and roots (left, right, on the finger's
+    mid-plane), three palm points, and two points of the approach path. Differentiable in G.
+    """
+    x, v, phi, w, d = grasps[:, 0:3], grasps[:, 3:6], grasps[:, 6], grasps[:, 7], grasps[:, 8]
+    rot = rotations_torch(v, phi)  # (M, 3, 3), columns: approach, closing, normal
+    table = torch.tensor(_KEYPOINTS, dtype=grasps.dtype, device=grasps.device)
+    gx = d[:, None] + table[None, :, 0]
+    gy = table[None, :, 1] * (w[:, None] / 2 + table[None, :, 2])
+    local = torch.stack([gx, gy, torch.zeros_like(gx)], dim=-1)  # (M, K-1, 3)
+    local = torch.cat([torch.zeros_like(local[:, :1]), local], dim=1)
+    return x[:, None, :] + torch.einsum("mij,mkj->mki", rot, local)
+
+
+class NeuralCollisionDetector(nn.Module):
+    """``f(z, G)``: collision-free probability of grasps in a scene (module docstring).
+
+    Args:
+        grid: The backbone's grid (normalizes ``x`` and reads the fields).
+        field_channels: Channels of the fine + coarse fields (``z`` per keypoint).
+        num_frequencies: Positional-encoding frequencies (the paper's 8).
+        hidden: Hidden layer sizes (the paper's ``(360, 512, 512, 256)``).
+    """
+
+    def __init__(
+        self,
+        grid: GridSpec,
+        field_channels: int,
+        num_frequencies: int = 8,
+        hidden: tuple[int, ...] = (360, 512, 512, 256),
+    ) -> None:
+        super().__init__()
+        self.grid = grid
+        self.num_frequencies = num_frequencies
+        enc = 7 * (1 + 2 * num_frequencies)  # x (3), v (3), phi (1)
+        self.input_dim = enc + 2 + NUM_KEYPOINTS * field_channels
+        layers: list[nn.Module] = []
+        width = self.input_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU(inplace=True)]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def encode_grasps(self, grasps: torch.Tensor) -> torch.Tensor:
+        """The grasp part of the input: ``gamma(x, v, phi)``, ``w``, ``d`` (normalized)."""
+        x = self.grid.normalized(grasps[:, 0:3])
+        v = grasps[:, 3:6]
+        # phi and phi + pi give the same gripper volume: encode phi mod pi, in [-1, 1).
+        phi = torch.remainder(grasps[:, 6:7], math.pi) / math.pi * 2 - 1
+        w = grasps[:, 7:8] / MAX_WIDTH
+        d = grasps[:, 8:9] / DEPTH_RANGE[1]
+        return torch.cat(
+            [positional_encoding(torch.cat([x, v, phi], 1), self.num_frequencies), w, d], dim=1
+        )
+
+    def latent(self, fields: tuple[torch.Tensor, ...], grasps: torch.Tensor) -> torch.Tensor:
+        """``z(G)``: the feature fields read at the grasps' keypoints, ``(M, K * C)``."""
+        keys = gsr_keypoints(grasps)
+        feats = [sample_field(f, keys, self.grid) for f in fields]
+        return torch.cat(feats, dim=-1).flatten(1)
+
+    def forward(self, fields: tuple[torch.Tensor, ...], grasps: torch.Tensor) -> torch.Tensor:
+        """Collision-free **logits** ``(M,)`` of ``(M, 9)`` grasps; ``f = sigmoid(logit)``."""
+        if grasps.ndim != 2 or grasps.shape[1] != GRASP_ARRAY_LEN:
+            raise ValueError(f"grasps must be (M, {GRASP_ARRAY_LEN}), got {tuple(grasps.shape)}")
+        if grasps.shape[0] == 0:
+            return grasps.new_zeros((0,))
+        h = torch.cat([self.encode_grasps(grasps), self.latent(fields, grasps)], dim=1)
+        return self.mlp(h).squeeze(-1)

@@ -1,0 +1,314 @@
+"""The whole learned model (paper Fig. 1): backbone, detector heads and NCD, and inference.
+
+:class:`NCDGraspNet` holds the three parts; :meth:`NCDGraspNet.plan` is the inference of eq. 7::
+
+    fused cloud -> backbone fields -> graspness -> seeds (FPS) -> best views -> cylinder
+    grouping -> operation head (s_grasp, w, t per angle x depth) -> top bins per seed
+    -> NCD f(z, G) -> s_total = s_grasp * f -> NMS -> ranked GraspBatch
+
+With ``use_ncd=False`` the same network ranks by ``s_grasp`` alone: the ``grasp-only`` baseline.
+
+Weights are saved with their :class:`ModelConfig` and its hash (:func:`save_model`); loading
+(:func:`load_model`) rebuilds the model from the stored config and refuses a file whose config
+does not match the one asked for, or whose hash does not match its own config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ncd_bench.config import from_dict
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.models.backbone import GridSpec, VoxelUNet, voxelize
+from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
+from ncd_bench.models.ncd import NeuralCollisionDetector
+
+__all__ = [
+    "InferenceConfig",
+    "ModelConfig",
+    "NCDGraspNet",
+    "PlanResult",
+    "config_hash",
+    "load_model",
+    "save_model",
+]
+
+#: Version of the weight-file layout.
+WEIGHTS_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """Parameters of :meth:`NCDGraspNet.plan` (not part of the weights' identity).
+
+    Attributes:
+        num_points: Observed points fed to the network (uniform random subsample).
+        num_seeds: Farthest-point-sampled seeds.
+        objectness_threshold: Seeds need an objectness probability above this.
+        graspness_threshold: ...and a graspness above this (normalized units, see targets).
+        views_per_seed: Best views kept per seed.
+        bins_per_view: Best (angle, depth) bins kept per view.
+        max_approach_z: Views whose approach points up more than this are skipped (from below
+            the table); the labels never contain them.
+        max_view_angle: Largest angle between a view and the seed's observed normal [rad] (the
+            labels' admissible cone).
+        nms_translation: NMS distance [m].
+        nms_rotation_deg: NMS angle [deg].
+    """
+
+    num_points: int = 8192
+    num_seeds: int = 256
+    objectness_threshold: float = 0.5
+    graspness_threshold: float = 0.1
+    views_per_seed: int = 1
+    bins_per_view: int = 4
+    max_approach_z: float = 0.5
+    max_view_angle: float = math.radians(60.0)
+    nms_translation: float = 0.03
+    nms_rotation_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of :class:`NCDGraspNet` (its hash identifies a weight file).
+
+    Attributes:
+        grid: The workspace voxel grid of the backbone.
+        fine_channels: Channels of the backbone's 1 cm field.
+        channels: Channels of its 2, 4 and 8 cm levels.
+        coarse_channels: Channels of its 2 cm output field.
+        detector: Sizes of the grasp heads.
+        ncd_frequencies: Positional-encoding frequencies of the NCD (paper: 8).
+        ncd_hidden: Hidden layers of the NCD decoder (paper: 360, 512, 512, 256).
+    """
+
+    grid: GridSpec = field(default_factory=GridSpec)
+    fine_channels: int = 16
+    channels: tuple[int, int, int] = (32, 64, 96)
+    coarse_channels: int = 32
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    ncd_frequencies: int = 8
+    ncd_hidden: tuple[int, ...] = (360, 512, 512, 256)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (lists for tuples)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys or wrong types raise ``ConfigError``."""
+        return from_dict(cls, data, "model")
+
+
+def config_hash(cfg: ModelConfig) -> str:
+    """SHA-256 (16 hex digits) of the config's canonical JSON."""
+    blob = json.dumps(cfg.to_dict(), sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+@dataclass
+class PlanResult:
+    """Ranked grasps of one scene and what led to them (for figures and diagnostics).
+
+    Attributes:
+        grasps: Ranked grasps after NMS, ``scores`` = s_total (or s_grasp without NCD).
+        candidates: Every candidate before NMS, ``scores`` = s_total.
+        s_grasp: ``(C,)`` detector scores of the candidates.
+        f: ``(C,)`` NCD collision-free probabilities of the candidates (NaN without NCD).
+        points: ``(N, 3)`` the points the network saw.
+        objectness: ``(N,)`` probabilities.
+        graspness: ``(N,)`` predicted graspness.
+        timings: Seconds per stage.
+    """
+
+    grasps: GraspBatch
+    candidates: GraspBatch
+    s_grasp: np.ndarray
+    f: np.ndarray
+    points: np.ndarray
+    objectness: np.ndarray
+    graspness: np.ndarray
+    timings: dict[str, float]
+
+
+class NCDGraspNet(nn.Module):
+    """Backbone + GSNet-style heads + Neural Collision Detection."""
+
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        self.backbone = VoxelUNet(cfg.fine_channels, cfg.channels, cfg.coarse_channels)
+        field_channels = cfg.fine_channels + cfg.coarse_channels
+        self.heads = GraspHeads(cfg.detector, cfg.grid, field_channels)
+        self.ncd = NeuralCollisionDetector(
+            cfg.grid, field_channels, cfg.ncd_frequencies, cfg.ncd_hidden
+        )
+
+    def fields(self, points: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The scene's feature fields (the latent of the whole scene, computed once)."""
+        return self.backbone(voxelize(points, normals, self.cfg.grid))
+
+    @torch.no_grad()
+    def plan(
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        use_ncd: bool = True,
+        cfg: InferenceConfig | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> PlanResult:
+        """Ranked grasps for an observed cloud (module docstring).
+
+        Args:
+            points, normals: ``(N, 3)`` fused cloud and outward normals, world frame.
+            use_ncd: multiply by the NCD's ``f`` (the ``ncd`` policy) or not (``grasp-only``).
+            cfg: inference parameters.
+            rng: draws the point subsample (a fixed seed when None, so results repeat).
+        """
+        cfg = cfg or InferenceConfig()
+        rng = rng if rng is not None else np.random.default_rng(0)
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        nrm = np.asarray(normals, dtype=np.float32).reshape(-1, 3)
+        if len(pts) > cfg.num_points:
+            keep = np.sort(rng.choice(len(pts), cfg.num_points, replace=False))
+            pts, nrm = pts[keep], nrm[keep]
+        p, n = torch.from_numpy(pts), torch.from_numpy(nrm)
+        empty = GraspBatch.from_array(np.zeros((0, 9)))
+        if len(pts) == 0:
+            z = np.zeros(0)
+            return PlanResult(empty, empty, z, z, pts, z, z, timings)
+        fields = self.fields(p, n)
+        t1 = time.perf_counter()
+        timings["backbone"] = t1 - t0
+        feats = self.heads.point_features(fields, p, n)
+        obj_logit, gness = self.heads.point_scores(feats)
+        obj = torch.sigmoid(obj_logit)
+        cand = torch.nonzero(
+            (obj > cfg.objectness_threshold) & (gness > cfg.graspness_threshold)
+        ).squeeze(1)
+        if len(cand) == 0:
+            z = np.zeros(0)
+            return PlanResult(empty, empty, z, z, pts, obj.numpy(), gness.numpy(), timings)
+        start = int(torch.argmax(gness[cand]))
+        seeds_idx = cand[farthest_point_sampling(p[cand], cfg.num_seeds, start)]
+        seeds, seed_feat = p[seeds_idx], feats[seeds_idx]
+        # views: admissible ones only (from above, within the cone around the seed's normal)
+        vs = self.heads.view_scores(seed_feat)
+        views = self.heads.views
+        ok = (-views[None, :, 2] <= cfg.max_approach_z) & (
+            n[seeds_idx] @ views.T >= math.cos(cfg.max_view_angle)
+        )
+        vs = torch.where(ok, vs, torch.full_like(vs, -math.inf))
+        k = min(cfg.views_per_seed, vs.shape[1])
+        top_v, top_i = torch.topk(vs, k, dim=1)
+        valid = torch.isfinite(top_v).reshape(-1)
+        seed_rep = torch.arange(len(seeds)).repeat_interleave(k)[valid]
+        approach = -views[top_i.reshape(-1)[valid]]
+        t2 = time.perf_counter()
+        timings["seeds_views"] = t2 - t1
+        if len(seed_rep) == 0:
+            z = np.zeros(0)
+            return PlanResult(empty, empty, z, z, pts, obj.numpy(), gness.numpy(), timings)
+        local = self.heads.group(p, n, seeds[seed_rep], approach)
+        score, width, offset = self.heads.operation(local, seed_feat[seed_rep])
+        g = self.heads.grasps(seeds[seed_rep], approach, width.clamp(0.0, MAX_WIDTH), offset)
+        flat_s = score.reshape(len(seed_rep), -1)
+        b = min(cfg.bins_per_view, flat_s.shape[1])
+        top_s, top_b = torch.topk(flat_s, b, dim=1)
+        cand_g = torch.gather(
+            g.reshape(len(seed_rep), -1, 9), 1, top_b[..., None].expand(-1, -1, 9)
+        )
+        cand_g = cand_g.reshape(-1, 9)
+        s_grasp = top_s.reshape(-1).clamp(0.0, 1.0)
+        t3 = time.perf_counter()
+        timings["operation"] = t3 - t2
+        if use_ncd:
+            f = torch.sigmoid(self.ncd(fields, cand_g))
+            s_total = s_grasp * f
+            f_np = f.numpy().astype(np.float64)
+        else:
+            s_total = s_grasp
+            f_np = np.full(len(cand_g), np.nan)
+        t4 = time.perf_counter()
+        timings["ncd"] = t4 - t3
+        candidates = GraspBatch.from_array(
+            cand_g.numpy().astype(np.float64), scores=s_total.numpy()
+        )
+        ranked = candidates.sort_by_score().nms(cfg.nms_translation, cfg.nms_rotation_deg)
+        timings["nms"] = time.perf_counter() - t4
+        timings["total"] = time.perf_counter() - t0
+        return PlanResult(
+            ranked,
+            candidates,
+            s_grasp.numpy().astype(np.float64),
+            f_np,
+            pts,
+            obj.numpy(),
+            gness.numpy(),
+            timings,
+        )
+
+
+def save_model(path: str | Path, model: NCDGraspNet, meta: dict[str, Any] | None = None) -> None:
+    """Write weights (float32), config, config hash and ``meta`` to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format": WEIGHTS_FORMAT,
+        "config": model.cfg.to_dict(),
+        "config_hash": config_hash(model.cfg),
+        "state_dict": {k: v.detach().float().cpu() for k, v in model.state_dict().items()},
+        "meta": meta or {},
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+
+
+def load_model(
+    path: str | Path, expected: ModelConfig | None = None, device: str = "cpu"
+) -> tuple[NCDGraspNet, dict[str, Any]]:
+    """Load :func:`save_model` weights; returns the model (eval mode) and the file's meta.
+
+    Raises:
+        NcdBenchError: missing file, unknown format, a hash that does not match the stored
+            config, or a stored config that differs from ``expected``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise NcdBenchError(f"model weights not found: {path} (run `make train` to make them)")
+    blob = torch.load(path, map_location=device, weights_only=True)
+    if blob.get("format") != WEIGHTS_FORMAT:
+        raise NcdBenchError(
+            f"{path}: weight format {blob.get('format')}, expected {WEIGHTS_FORMAT}"
+        )
+    cfg = ModelConfig.from_dict(blob["config"])
+    got = config_hash(cfg)
+    if got != blob.get("config_hash"):
+        raise NcdBenchError(
+            f"{path}: config hash {blob.get('config_hash')} does not match its config ({got})"
+        )
+    if expected is not None and config_hash(expected) != got:
+        raise NcdBenchError(
+            f"{path}: weights were trained with model config {got}, but config "
+            f"{config_hash(expected)} was asked for; retrain (make train) or use matching weights"
+        )
+    model = NCDGraspNet(cfg)
+    model.load_state_dict(blob["state_dict"])
+    model.to(device).eval()
+    return model, dict(blob.get("meta", {}))

@@ -1,0 +1,82 @@
+"""The learned policies ``ncd`` (the paper's method) and ``grasp-only`` (its baseline).
+
+Both run the same trained :class:`~ncd_bench.models.network.NCDGraspNet` on the fused cloud;
+``ncd`` ranks by ``s_total = s_grasp x f(z, G)`` (eq. 7), ``grasp-only`` by ``s_grasp`` alone.
+Neither sees the ground truth.
+
+Weights: :data:`SHIPPED_WEIGHTS` (made by ``make train``), or the file named by the environment
+variable ``NCD_BENCH_WEIGHTS``, or a ``weights`` path given to :class:`LearnedPolicy`. Loading
+checks the file's config hash (:func:`~ncd_bench.models.network.load_model`).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.models.network import InferenceConfig, NCDGraspNet, PlanResult, load_model
+from ncd_bench.perception import Observation
+
+__all__ = ["SHIPPED_WEIGHTS", "WEIGHTS_ENV", "LearnedPolicy", "default_weights"]
+
+#: The weights shipped with the package (trained on the procedural set, ``make train``).
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "ncd_procedural.pt"
+#: Environment variable naming other weights.
+WEIGHTS_ENV = "NCD_BENCH_WEIGHTS"
+
+
+def default_weights() -> Path:
+    """``$NCD_BENCH_WEIGHTS`` when set, else :data:`SHIPPED_WEIGHTS`."""
+    env = os.environ.get(WEIGHTS_ENV)
+    return Path(env) if env else SHIPPED_WEIGHTS
+
+
+@dataclass
+class LearnedPolicy:
+    """A trained NCD grasp network as a :class:`~ncd_bench.policies.Policy`.
+
+    Attributes:
+        name: ``ncd`` or ``grasp-only`` (any name; ``use_ncd`` decides the ranking).
+        use_ncd: rank by ``s_grasp x f`` (True) or ``s_grasp`` (False).
+        weights: weight file (None: :func:`default_weights`).
+        inference: seeds, views, bins and NMS of the inference.
+        threads: torch CPU threads while planning (None: leave torch's setting).
+    """
+
+    name: str = "ncd"
+    use_ncd: bool = True
+    weights: Path | None = None
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    threads: int | None = None
+    _model: NCDGraspNet | None = field(default=None, init=False, repr=False)
+    last_result: PlanResult | None = field(default=None, init=False, repr=False)
+
+    @property
+    def model(self) -> NCDGraspNet:
+        """The network, loaded on first use."""
+        if self._model is None:
+            self._model, _ = load_model(self.weights or default_weights())
+        return self._model
+
+    def plan(self, observation: Observation, context: object) -> GraspBatch:
+        rng = getattr(context, "rng", None) or np.random.default_rng(0)
+        previous = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            result = self.model.plan(
+                observation.cloud.points,
+                observation.cloud.normals,
+                use_ncd=self.use_ncd,
+                cfg=self.inference,
+                rng=rng,
+            )
+        finally:
+            torch.set_num_threads(previous)
+        self.last_result = result
+        return result.grasps

@@ -1,0 +1,377 @@
+"""Training of :class:`~ncd_bench.models.network.NCDGraspNet` on datagen shards.
+
+``ncd-bench train CONFIG`` (a YAML file of :class:`TrainConfig`, e.g. ``tasks/train/ncd.yaml``):
+
+* every shard of ``data`` is loaded once (with its label lookups); the last ``val_scenes``
+  shards are held out for validation, the rest are shuffled each epoch (seeded);
+* one optimizer step per scene (Adam, cosine learning-rate decay, gradient clipping), with the
+  loss of eq. 16 (:func:`~ncd_bench.models.losses.scene_loss`);
+* after each epoch: validation losses and the NCD's accuracy on every NCD pair of the held-out
+  scenes, one row in ``metrics.csv``, the curves in ``curves.png``, and a checkpoint
+  ``last.pt`` (model, optimizer, schedule, random state), written atomically. ``--resume``
+  continues from it, so a crash loses at most one epoch; the run ends with ``model.pt``
+  (weights + config hash + how they were made, :func:`~ncd_bench.models.network.save_model`).
+
+CPU by default (``device: auto`` takes CUDA when present). Seeds are fixed, so a rerun on the
+same machine and data gives the same weights (up to the non-determinism of threaded kernels).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from ncd_bench.config import ConfigError, from_dict, plain_data
+from ncd_bench.datagen import MANIFEST_NAME, load_shard
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.models.losses import LossConfig, scene_loss
+from ncd_bench.models.network import ModelConfig, NCDGraspNet, config_hash, save_model
+from ncd_bench.models.targets import SceneTargets
+
+__all__ = ["TrainConfig", "load_train_config", "train"]
+
+log = logging.getLogger(__name__)
+
+#: Terms logged per epoch (train and validation).
+LOGGED_TERMS = (
+    "total",
+    "grasp",
+    "collision",
+    "collision_acc",
+    "reg",
+    "objectness",
+    "graspness",
+    "view",
+    "score",
+    "width",
+    "offset",
+    "ffc",
+    "sym",
+    "sa",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run.
+
+    Attributes:
+        data: Folder of datagen shards (``ncd-bench datagen``), relative to the config file.
+        out: Run folder (checkpoints, metrics, curves, final weights), relative to the config.
+        model: Architecture.
+        loss: Loss weights, switches and sample sizes (eq. 16).
+        epochs: Passes over the training scenes.
+        lr: Peak learning rate (Adam), decayed to ``lr * min_lr_ratio`` by a cosine.
+        min_lr_ratio: Final learning rate as a fraction of ``lr``.
+        weight_decay: Adam weight decay.
+        grad_clip: Gradient-norm clip.
+        val_scenes: Shards held out for validation (the last ones).
+        max_scenes: Use at most this many shards (None: all).
+        seed: Seed of the weights and of every sample drawn.
+        device: ``auto`` (CUDA when present), ``cpu`` or ``cuda``.
+        threads: CPU threads of torch.
+        max_minutes: Stop (with a checkpoint, resumable) after this much wall time (None: no
+            limit).
+    """
+
+    data: str
+    out: str
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    epochs: int = 20
+    lr: float = 1e-3
+    min_lr_ratio: float = 0.05
+    weight_decay: float = 0.0
+    grad_clip: float = 10.0
+    val_scenes: int = 8
+    max_scenes: int | None = None
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = 2
+    max_minutes: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1:
+            raise ConfigError("epochs: must be >= 1")
+        if self.lr <= 0:
+            raise ConfigError("lr: must be > 0")
+        if self.val_scenes < 0:
+            raise ConfigError("val_scenes: must be >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data."""
+        return plain_data(dataclasses.asdict(self))
+
+
+def load_train_config(path: str | Path, **overrides: Any) -> tuple[TrainConfig, Path]:
+    """Read a :class:`TrainConfig` YAML; ``data`` and ``out`` resolve against its folder.
+
+    Returns the config (with ``overrides`` applied where not None) and the config's folder.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"training config not found: {path}")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    raw.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        cfg = from_dict(TrainConfig, raw)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return cfg, path.resolve().parent
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise NcdBenchError("device: cuda asked for, but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def _load_scenes(
+    data: Path, cfg: TrainConfig
+) -> tuple[list[tuple[str, dict[str, np.ndarray], SceneTargets]], dict[str, Any]]:
+    manifest_path = data / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise NcdBenchError(
+            f"no training data at {data} ({MANIFEST_NAME} missing); make it with "
+            "`ncd-bench datagen TASK --scenes N --out DIR`"
+        )
+    manifest = json.loads(manifest_path.read_text())
+    names = sorted(p.name for p in data.glob("scene_*.npz"))
+    if cfg.max_scenes is not None:
+        names = names[: cfg.max_scenes]
+    if len(names) <= cfg.val_scenes:
+        raise NcdBenchError(
+            f"{data}: {len(names)} shards, need more than val_scenes = {cfg.val_scenes}"
+        )
+    scenes = []
+    for name in tqdm(names, desc="loading shards", unit="scene", leave=False):
+        arrays = load_shard(data / name)
+        scenes.append((name, arrays, SceneTargets(arrays, cfg.model.detector)))
+    return scenes, manifest
+
+
+def _lr_at(cfg: TrainConfig, step: int, total: int) -> float:
+    frac = min(step / max(total, 1), 1.0)
+    lo = cfg.lr * cfg.min_lr_ratio
+    return lo + 0.5 * (cfg.lr - lo) * (1 + math.cos(math.pi * frac))
+
+
+@torch.no_grad()
+def _validate(
+    model: NCDGraspNet,
+    scenes: list[tuple[str, dict[str, np.ndarray], SceneTargets]],
+    cfg: TrainConfig,
+    device: torch.device,
+) -> dict[str, float]:
+    """Mean loss terms on the held-out scenes (fixed draws) and the NCD's accuracy on all
+    their pairs."""
+    model.eval()
+    sums: dict[str, float] = {}
+    correct = total = 0
+    tp = fp = fn = tn = 0
+    for i, (_, arrays, targets) in enumerate(scenes):
+        rng = np.random.default_rng([cfg.seed, 1, i])
+        out = scene_loss(model, arrays, targets, cfg.loss, rng, device)
+        for k in LOGGED_TERMS:
+            if k in out:
+                sums[k] = sums.get(k, 0.0) + float(out[k])
+        pts = torch.from_numpy(arrays["points"].astype(np.float32)).to(device)
+        nrm = torch.from_numpy(arrays["normals"].astype(np.float32)).to(device)
+        fields = model.fields(pts, nrm)
+        g = torch.from_numpy(arrays["ncd_grasps"].astype(np.float32)).to(device)
+        pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
+        free = arrays["ncd_collision"] == 0
+        tp += int((pred_free & free).sum())
+        tn += int((~pred_free & ~free).sum())
+        fp += int((pred_free & ~free).sum())
+        fn += int((~pred_free & free).sum())
+        correct += int((pred_free == free).sum())
+        total += len(free)
+    model.train()
+    res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
+    if total:
+        res["val_ncd_accuracy"] = correct / total
+        tpr = tp / max(tp + fn, 1)
+        tnr = tn / max(tn + fp, 1)
+        res["val_ncd_balanced_accuracy"] = 0.5 * (tpr + tnr)
+    return res
+
+
+def _plot(csv_path: Path, png_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with csv_path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return
+    epoch = [int(r["epoch"]) for r in rows]
+    panels = [
+        ("total loss (eq. 16)", ["train_total", "val_total"]),
+        ("L_grasp", ["train_grasp", "val_grasp"]),
+        ("L_collision", ["train_collision", "val_collision"]),
+        ("NCD accuracy", ["train_collision_acc", "val_ncd_accuracy", "val_ncd_balanced_accuracy"]),
+        ("L_reg (weighted)", ["train_reg", "val_reg"]),
+        ("learning rate", ["lr"]),
+    ]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    for ax, (title, keys) in zip(axes.flat, panels):
+        for k in keys:
+            vals = [float(r[k]) if r.get(k) not in (None, "") else math.nan for r in rows]
+            ax.plot(epoch, vals, marker="o", ms=3, label=k)
+        ax.set_title(title)
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = png_path.with_name(png_path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(png_path)
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def train(
+    cfg: TrainConfig, base: Path | None = None, resume: bool = False, progress: bool = True
+) -> Path:
+    """Run (or resume) a training run; returns the path of the final ``model.pt``.
+
+    Raises:
+        NcdBenchError: missing data, a checkpoint of another config on resume.
+    """
+    base = base or Path.cwd()
+    data, out = base / cfg.data, base / cfg.out
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    device = _device(cfg.device)
+    scenes, manifest = _load_scenes(data, cfg)
+    val = scenes[len(scenes) - cfg.val_scenes :] if cfg.val_scenes else []
+    train_scenes = scenes[: len(scenes) - cfg.val_scenes]
+    torch.manual_seed(cfg.seed)
+    model = NCDGraspNet(cfg.model).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    total_steps = cfg.epochs * len(train_scenes)
+    start_epoch, elapsed = 0, 0.0
+    ckpt = out / "last.pt"
+    csv_path = out / "metrics.csv"
+    if resume and ckpt.is_file():
+        state = torch.load(ckpt, map_location=device, weights_only=False)
+        if state["config_hash"] != config_hash(cfg.model):
+            raise NcdBenchError(f"{ckpt} is a checkpoint of another model config; use a new out")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start_epoch, elapsed = state["epoch"], state["elapsed"]
+        log.info("resumed %s at epoch %d", ckpt, start_epoch)
+    elif csv_path.exists():
+        csv_path.unlink()
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    fieldnames = ["epoch", "lr", "seconds"] + [f"train_{k}" for k in LOGGED_TERMS]
+    fieldnames += [f"val_{k}" for k in LOGGED_TERMS] + [
+        "val_ncd_accuracy",
+        "val_ncd_balanced_accuracy",
+    ]
+    model.train()
+    t_start = time.time() - elapsed
+    stopped_early = False
+    for epoch in range(start_epoch, cfg.epochs):
+        rng = np.random.default_rng([cfg.seed, 0, epoch])
+        order = rng.permutation(len(train_scenes))
+        sums: dict[str, float] = {}
+        bar = tqdm(
+            order, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="scene", disable=not progress
+        )
+        for j, i in enumerate(bar):
+            step = epoch * len(train_scenes) + j
+            for group in opt.param_groups:
+                group["lr"] = _lr_at(cfg, step, total_steps)
+            _, arrays, targets = train_scenes[i]
+            out_terms = scene_loss(model, arrays, targets, cfg.loss, rng, device)
+            loss = out_terms["total"]
+            if not torch.isfinite(loss):
+                raise NcdBenchError(f"non-finite loss at epoch {epoch + 1}, scene {i}: {out_terms}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            for k in LOGGED_TERMS:
+                if k in out_terms:
+                    sums[k] = sums.get(k, 0.0) + float(out_terms[k].detach())
+            bar.set_postfix(
+                loss=f"{float(loss):.3f}", ncd=f"{float(out_terms.get('collision_acc', 0)):.3f}"
+            )
+        row: dict[str, Any] = {
+            "epoch": epoch + 1,
+            "lr": opt.param_groups[0]["lr"],
+            "seconds": round(time.time() - t_start, 1),
+        }
+        row.update({f"train_{k}": v / len(train_scenes) for k, v in sums.items()})
+        if val:
+            row.update(_validate(model, val, cfg, device))
+        new = not csv_path.exists()
+        with csv_path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=fieldnames, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        _plot(csv_path, out / "curves.png")
+        _save_checkpoint(
+            ckpt,
+            {
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "epoch": epoch + 1,
+                "elapsed": time.time() - t_start,
+                "config_hash": config_hash(cfg.model),
+            },
+        )
+        log.info(
+            "epoch %d: %s",
+            epoch + 1,
+            {k: round(v, 4) for k, v in row.items() if isinstance(v, float)},
+        )
+        if cfg.max_minutes is not None and (time.time() - t_start) / 60 > cfg.max_minutes:
+            stopped_early = epoch + 1 < cfg.epochs
+            break
+    final = out / "model.pt"
+    with csv_path.open() as fh:
+        last = list(csv.DictReader(fh))[-1]
+    meta = {
+        "trained_epochs": int(last["epoch"]),
+        "planned_epochs": cfg.epochs,
+        "stopped_early": stopped_early,
+        "wall_seconds": round(time.time() - t_start, 1),
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} threads, {device}",
+        "torch": str(torch.__version__),
+        "train_scenes": len(train_scenes),
+        "val_scenes": len(val),
+        "data": {k: manifest.get(k) for k in ("task", "fingerprint", "novel_objects", "totals")},
+        "train_config": cfg.to_dict(),
+        "final_metrics": {k: float(v) for k, v in last.items() if v not in ("", None)},
+    }
+    save_model(final, model, meta)
+    return final

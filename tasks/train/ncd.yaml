@@ -1,0 +1,25 @@
+# Training of the shipped NCD grasp network (make train): data from
+#   ncd-bench datagen real_robot_table --scenes 160 --out data/real_robot_table
+# (the task's non-novel procedural objects; paths below are relative to this file).
+# Every key is a field of ncd_bench.models.train.TrainConfig; model and loss take the
+# defaults of ModelConfig / LossConfig (the paper's eq. 16 weights) unless set here.
+data: ../../data/real_robot_table
+out: ../../runs/ncd
+epochs: 16
+lr: 0.001
+val_scenes: 8
+seed: 0
+device: auto
+threads: 2
+loss:
+  lambda_grasp: 1.0
+  lambda_collision: 1.0
+  use_grasp: true
+  use_collision: true
+  use_regularizers: true
+  regularizers:
+    alpha: 0.1
+    beta: 0.05
+    c_f: 0.953
+    d1: 0.02
+    d2: 0.01
