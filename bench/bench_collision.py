@@ -3,8 +3,11 @@
 Builds a seeded synthetic clutter cloud (a table plane with boxes and cylinders on it, surface
 points uniform by area), samples grasps around object surface points, and prints grasps/s of
 the NumPy and torch paths (median of the repeats; the machine may be shared) as a Markdown
-table. Every run also checks that both paths return the same counts, and that the culled
-NumPy path equals the dense one (every grasp-point pair) on the first grasps.
+table. The NumPy path is timed twice: called with the raw points, so that every call redoes
+the per-cloud work (sorting the points, building the patches), and called with a
+``PointIndex`` built once per scene (its build time is printed above the table, and is not in
+that column). Every run also checks that all paths return the same counts, and that the
+culled NumPy path equals the dense one (every grasp-point pair) on the first grasps.
 
 Usage::
 
@@ -23,7 +26,12 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from ncd_bench.collision import DEFAULT_EMPTY_MIN_POINTS, gsr_counts, gsr_counts_torch
+from ncd_bench.collision import (
+    DEFAULT_EMPTY_MIN_POINTS,
+    PointIndex,
+    gsr_counts,
+    gsr_counts_torch,
+)
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
 
@@ -177,13 +185,26 @@ def main() -> None:
         f"torch {torch.__version__} with {torch.get_num_threads()} threads; "
         f"median (best) of {args.repeats}\n"
     )
-    print("| M | NumPy grasps/s | torch grasps/s | NumPy [s] | torch [s] | collide | empty |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
     gsr_counts(points, sample_grasps(points, normals, ids, 64, rng))  # warm-up (imports, caches)
+    t_index, best_index, index = time_runs(lambda: PointIndex(points), max(args.repeats, 11))
+    print(
+        f"PointIndex build (once per scene, not in the index column): {t_index * 1e3:.1f} ms "
+        f"({best_index * 1e3:.1f} ms)\n"
+    )
+    print(
+        "| M | NumPy grasps/s, raw points (per-cloud work in every call) "
+        "| NumPy grasps/s, PointIndex built once per scene | torch grasps/s "
+        "| NumPy raw [s] | NumPy index [s] | torch [s] | collide | empty |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for m in args.sizes:
         grasps = sample_grasps(points, normals, ids, m, rng)
         grasps_t = torch.from_numpy(grasps.to_array())
         t_np, best_np, counts = time_runs(lambda g=grasps: gsr_counts(points, g), args.repeats)
+        t_ix, best_ix, counts_ix = time_runs(lambda g=grasps: gsr_counts(index, g), args.repeats)
+        for a, b in zip(counts, counts_ix, strict=True):  # type: ignore[call-overload]
+            if not np.array_equal(a, b):
+                raise RuntimeError(f"raw-points and PointIndex counts differ at M={m}")
         head = grasps[: min(m, _DENSE_CHECK)]
         dense = gsr_counts(points, head, method="dense")
         if not np.array_equal(counts.collisions[: len(head)], dense.collisions):  # type: ignore[union-attr]
@@ -200,8 +221,9 @@ def main() -> None:
         collide = (counts.collisions > 0).mean()  # type: ignore[union-attr]
         empty = (counts.closing < DEFAULT_EMPTY_MIN_POINTS).mean()  # type: ignore[union-attr]
         print(
-            f"| {m:,} | {m / t_np:,.0f} ({m / best_np:,.0f}) | {torch_rate} | {t_np:.3f} "
-            f"| {torch_time} | {collide:.0%} | {empty:.0%} |"
+            f"| {m:,} | {m / t_np:,.0f} ({m / best_np:,.0f}) | {m / t_ix:,.0f} ({m / best_ix:,.0f}) "
+            f"| {torch_rate} | {t_np:.3f} | {t_ix:.3f} | {torch_time} | {collide:.0%} "
+            f"| {empty:.0%} |"
         )
 
 

@@ -34,6 +34,11 @@ its GSR box's face pairs (a separating-axis test along the grasp axes, in float3
 that bound the round-off of both evaluations); only the points of the remaining patches reach
 the exact kernel, in jobs of up to 32 grasps against one patch. ``method="dense"`` tests every
 pair instead.
+
+The per-cloud part of that work (sorting the points, cutting and bounding the patches) depends
+on the points only. :class:`PointIndex` does it once per scene: every function here accepts
+one in place of the raw points and returns identical counts, so a scene whose fixed cloud meets
+many grasp batches pays for it once.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_EMPTY_MIN_POINTS",
     "GsrCounts",
+    "PointIndex",
     "empty_grasps",
     "grasp_collides",
     "grasp_collisions",
@@ -106,6 +112,13 @@ _MERGE_SLOTS = 64
 _MERGE_PAIRS = 1 << 13
 # Tile-vs-patch ball tests per chunk (bounds the memory of the (tiles x patches) matrix).
 _BALL_TEST_CHUNK = 1 << 21
+# Most multiply-adds per BLAS product. OpenBLAS (NumPy's BLAS) runs bigger products (about
+# 2^18 multiply-adds and up) on several threads, whose workers then keep spinning on the cores
+# after the product: on the benchmark's loaded 2-core machine that made the ball test and the
+# work after it several times slower. The ball test is therefore a stack of products of at
+# most this size (one NumPy call, single-threaded BLAS per product); every other product of
+# this module is below it by construction.
+_BLAS_ITEM_MACS = 1 << 17
 # Added to the GSR and patch bounding-sphere radii [m] (plus _CULL_TOL_F64 times the largest
 # coordinate) so that round-off can never cull a point on a GSR corner (the corners lie
 # exactly on the sphere); extra candidates cost time only.
@@ -260,7 +273,7 @@ def _dense_plan(m: int, n: int, batch_pairs: int) -> Iterator[_Batch]:
 
 
 def _culled_plan(
-    sorted_points: _SortedPoints,
+    cloud: _CloudIndex,
     maps: npt.NDArray[np.float64],
     sphere_centers: npt.NDArray[np.float64],
     radii: npt.NDArray[np.float64],
@@ -277,13 +290,12 @@ def _culled_plan(
     3. The surviving (grasp, patch) pairs are grouped by patch into jobs of up to 32 grasps
        against the patch's points (:func:`_point_batches`), which the kernel tests exactly.
     """
-    m, n = len(radii), len(sorted_points.points)
-    max_abs = float(np.abs(sorted_points.points_t).max())
+    m, n = len(radii), len(cloud.sorted.points)
+    patches, max_abs = cloud.patches, cloud.max_abs
     # Sphere slack: absolute, plus relative to the coordinates' magnitude (the kernel's GSR and
     # the computed sphere centres are off from the exact boxes by round-off of that size).
     slack = _RADIUS_SLACK + _CULL_TOL_F64 * max(max_abs, float(np.abs(sphere_centers).max()))
-    patches = _make_patches(sorted_points, slack)
-    test = _patch_maps(maps, patches, max_abs)
+    test = _patch_maps(maps, cloud, max_abs)
     grasp_ids: list[npt.NDArray[np.int64]] = []
     patch_ids: list[npt.NDArray[np.int64]] = []
     pending = 0
@@ -292,7 +304,7 @@ def _culled_plan(
     ):
         for t0 in range(0, len(tiles), _TILES_PER_GROUP):
             t1 = min(t0 + _TILES_PER_GROUP, len(tiles))
-            cand, cand_start = _ball_patches(patches, centers[t0:t1], radius[t0:t1])
+            cand, cand_start = _ball_patches(patches, centers[t0:t1], radius[t0:t1], slack)
             g, p = _patch_hits(test, patches, tiles[t0:t1], cand, cand_start)
             grasp_ids.append(g)
             patch_ids.append(p)
@@ -442,7 +454,8 @@ class _SortedPoints(NamedTuple):
     """Points in voxel-key order: each x-y column contiguous and sorted by quantized z.
 
     Attributes:
-        points: ``(N, 3)`` the reordered points; points_t: the same as ``(3, N)``.
+        points: ``(N, 3)`` the reordered points (a view of points_t); points_t: the same as a
+            contiguous ``(3, N)`` array.
         keys: ``(N,)`` their non-decreasing keys ``(ix * ny + iy) * nz + iz``.
         nz: number of z bins; ``z_step``: their size [m].
     """
@@ -474,9 +487,10 @@ def _sort_points(points: npt.NDArray[np.float64]) -> _SortedPoints:
         order = np.sort((keys << index_bits) | np.arange(n)) & ((1 << index_bits) - 1)
     else:
         order = np.argsort(keys, kind="stable")
+    points_t = np.take(p, order, axis=1)
     return _SortedPoints(
-        np.take(points, order, axis=0),
-        np.take(p, order, axis=1),
+        points_t.T,  # a view: one gather serves both layouts
+        points_t,
         np.take(keys, order),
         nz,
         float(steps[2]),
@@ -488,7 +502,8 @@ class _Patches(NamedTuple):
 
     Attributes:
         start, length: ``(P,)`` index range of each patch in the sorted points.
-        centers, radii: ``(3, P)``, ``(P,)`` bounding spheres of the boxes (grown by slack).
+        centers, radii: ``(3, P)``, ``(P,)`` bounding spheres of the boxes (the culling tests
+            grow the radii by their slack).
         origin: ``(3,)`` the centre of the patch centres, origin of the box columns.
         box_c: ``(4, P + 1)`` columns ``(c - origin, 1)`` (c the box centre).
         box_e: ``(4, P + 1)`` columns ``(e, 1)`` (e the box half extents).
@@ -506,7 +521,7 @@ class _Patches(NamedTuple):
     reach: float
 
 
-def _make_patches(sp: _SortedPoints, slack: float) -> _Patches:
+def _make_patches(sp: _SortedPoints) -> _Patches:
     """Cut the sorted points into patches: one x-y column, one _PATCH_Z layer, <= _PATCH_POINTS.
 
     Within a column the points are z-sorted, so the pieces of a long run are thin z slices.
@@ -530,14 +545,54 @@ def _make_patches(sp: _SortedPoints, slack: float) -> _Patches:
     box_e[:3, :-1] = half
     box_e[3, :-1] = 1.0
     reach = float((np.abs(local).max(axis=0) + half.max(axis=0)).max())
-    radii = np.sqrt(half[0] ** 2 + half[1] ** 2 + half[2] ** 2) + slack
+    radii = np.sqrt(half[0] ** 2 + half[1] ** 2 + half[2] ** 2)
     return _Patches(start, length, centers, radii, origin, box_c, box_e, reach)
 
 
+class _CloudIndex(NamedTuple):
+    """Everything the culled path needs of a (non-empty) cloud, independent of the grasps.
+
+    Attributes:
+        sorted: the points in voxel-key order (:func:`_sort_points`).
+        patches: their patches (:func:`_make_patches`).
+        max_abs: the largest absolute coordinate of the cloud.
+        box_c32, box_e32: ``patches.box_c`` and ``patches.box_e`` as float32 (the patch test's
+            usual type).
+        points_h: ``(4, N + 1)`` float64 homogeneous sorted points, last column NaN (the
+            padding point of the NumPy kernel).
+    """
+
+    sorted: _SortedPoints
+    patches: _Patches
+    max_abs: float
+    box_c32: npt.NDArray[np.float32]
+    box_e32: npt.NDArray[np.float32]
+    points_h: npt.NDArray[np.float64]
+
+
+def _build_cloud_index(points: npt.NDArray[np.float64]) -> _CloudIndex:
+    """Sort and patch a validated, non-empty ``(N, 3)`` float64 cloud (see :class:`PointIndex`)."""
+    sp = _sort_points(points)
+    patches = _make_patches(sp)
+    n = len(points)
+    points_h = np.ones((4, n + 1))
+    points_h[:3, :n] = sp.points_t
+    points_h[:, n] = np.nan
+    for a in (*sp, *patches, points_h):
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False  # shared by every call on this cloud
+    box_c32, box_e32 = patches.box_c.astype(np.float32), patches.box_e.astype(np.float32)
+    box_c32.flags.writeable = box_e32.flags.writeable = False
+    return _CloudIndex(sp, patches, float(np.abs(sp.points_t).max()), box_c32, box_e32, points_h)
+
+
 def _ball_patches(
-    patches: _Patches, centers: npt.NDArray[np.float64], radii: npt.NDArray[np.float64]
+    patches: _Patches,
+    centers: npt.NDArray[np.float64],
+    radii: npt.NDArray[np.float64],
+    slack: float,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Patches whose bounding spheres meet each ball.
+    """Patches whose bounding spheres (radii grown by ``slack``) meet each ball.
 
     ``|c - c_p|^2 - (r + r_p)^2`` is expanded into one float32 matrix product over all (ball,
     patch) pairs, relative to the patches' origin; a tolerance far above its round-off (terms
@@ -549,26 +604,28 @@ def _ball_patches(
     """
     ct = centers - patches.origin
     cp = patches.centers - patches.origin[:, None]  # (3, P)
-    rp = patches.radii
+    rp = patches.radii + slack
     ct2 = np.einsum("ij,ij->i", ct, ct)
     cp2 = cp[0] ** 2 + cp[1] ** 2 + cp[2] ** 2
     scale = (np.sqrt(ct2.max()) + np.sqrt(cp2.max())) ** 2 + (radii.max() + rp.max()) ** 2
     dtype = np.float32 if scale < _F32_SAFE**2 else np.float64
-    rows = np.empty((len(ct), 6), dtype=dtype)
-    rows[:, 0] = ct2 - radii**2 - _CULL_TOL_F32 * scale
-    rows[:, 1] = 1.0
-    rows[:, 2:5] = -2.0 * ct
-    rows[:, 5] = -2.0 * radii
-    cols = np.empty((6, len(rp)), dtype=dtype)
+    n_p = len(rp)
+    # Rows per BLAS product (see _BLAS_ITEM_MACS); NaN padding rows fail every test.
+    item = max(1, min(16, _BLAS_ITEM_MACS // (6 * n_p)))
+    rows = np.full((-(-len(ct) // item) * item, 6), np.nan, dtype=dtype)
+    rows[: len(ct), 0] = ct2 - radii**2 - _CULL_TOL_F32 * scale
+    rows[: len(ct), 1] = 1.0
+    rows[: len(ct), 2:5] = -2.0 * ct
+    rows[: len(ct), 5] = -2.0 * radii
+    cols = np.empty((6, n_p), dtype=dtype)
     cols[0] = 1.0
     cols[1] = cp2 - rp**2
     cols[2:5] = cp
     cols[5] = rp
-    n_p = len(rp)
-    step = max(1, _BALL_TEST_CHUNK // n_p)
+    step = max(1, _BALL_TEST_CHUNK // (n_p * item)) * item
     flat = [
-        np.flatnonzero(rows[t0 : t0 + step] @ cols <= 0.0) + t0 * n_p
-        for t0 in range(0, len(ct), step)
+        np.flatnonzero(np.matmul(rows[t0 : t0 + step].reshape(-1, item, 6), cols) <= 0.0) + t0 * n_p
+        for t0 in range(0, len(rows), step)
     ]
     tile, cand = np.divmod(np.concatenate(flat), n_p)
     counts = np.bincount(tile, minlength=len(ct))
@@ -589,7 +646,7 @@ class _PatchTest(NamedTuple):
     box_e: npt.NDArray[np.floating]
 
 
-def _patch_maps(maps: npt.NDArray[np.float64], patches: _Patches, max_abs: float) -> _PatchTest:
+def _patch_maps(maps: npt.NDArray[np.float64], cloud: _CloudIndex, max_abs: float) -> _PatchTest:
     """Per-grasp ``(3, 4)`` matrices of the patch test, in float32 unless magnitudes are huge.
 
     For a patch box with centre c and half extents e, ``wq[m] @ (c - origin, 1)`` gives the
@@ -604,6 +661,7 @@ def _patch_maps(maps: npt.NDArray[np.float64], patches: _Patches, max_abs: float
     wide margin by _CULL_TOL_F32 and _CULL_TOL_F64.
     """
     m = len(maps)
+    patches = cloud.patches
     lin = np.abs(maps[:, :, :3])
     norm1 = lin[:, :, 0] + lin[:, :, 1] + lin[:, :, 2]
     o = patches.origin
@@ -620,7 +678,9 @@ def _patch_maps(maps: npt.NDArray[np.float64], patches: _Patches, max_abs: float
     wr[:m, :, :3] = lin
     wr[:m, :, 3] = 1.0 + tol
     wq[m] = wr[m] = np.nan
-    return _PatchTest(wq, wr, patches.box_c.astype(dtype), patches.box_e.astype(dtype))
+    if dtype == np.float32:
+        return _PatchTest(wq, wr, cloud.box_c32, cloud.box_e32)
+    return _PatchTest(wq, wr, patches.box_c, patches.box_e)
 
 
 def _patch_hits(
@@ -758,10 +818,11 @@ def _pad_ranges(
 ) -> npt.NDArray[np.int64]:
     """``(len(starts), size)`` rows ``start + arange(size)``, entries past ``length`` = ``pad``."""
     ar = np.arange(size)
+    lengths = np.asarray(lengths)
     rows = np.asarray(starts)[:, None] + ar
-    short = np.asarray(lengths) < size
-    if short.any():
-        rows[short] = np.where(ar < np.asarray(lengths)[short, None], rows[short], pad)
+    if len(lengths) and lengths.min() < size:
+        # One masked write (boolean row selection of the short rows copies them twice).
+        np.copyto(rows, pad, where=ar >= lengths[:, None])
     return rows
 
 
@@ -821,20 +882,26 @@ def _kernel_numpy(
 
 
 def _run_numpy(
-    points: npt.NDArray[np.float64], grasps: GraspBatch, spec: GripperSpec, method: Method
+    cloud: PointIndex | npt.NDArray[np.float64],
+    grasps: GraspBatch,
+    spec: GripperSpec,
+    method: Method,
 ) -> GsrCounts:
-    m, n = len(grasps), len(points)
+    m, n = len(grasps), len(cloud)
     if m == 0 or n == 0:
         return GsrCounts(np.zeros(m, np.int64), np.zeros(m, np.int64))
     r = grasps.rotations()
     maps, kappa_y, kappa_x = _scaled_frames(r, grasps.centers, grasps.widths, grasps.depths, spec)
-    plan, sorted_points = _make_plan(points, r, grasps, spec, method, _BATCH_PAIRS, maps)
+    plan, plan_points, index = _make_plan(cloud, r, grasps, spec, method, _BATCH_PAIRS, maps)
     maps = np.concatenate([maps, np.zeros((1, 3, 4))])
     axes_maps = tuple(np.ascontiguousarray(maps[:, k]) for k in range(3))
     kappa_y = np.append(kappa_y, 0.0)
-    points_h = np.ones((4, n + 1))
-    points_h[:3, :n] = sorted_points.T
-    points_h[:, n] = np.nan
+    if index is not None:
+        points_h = index.points_h
+    else:
+        points_h = np.ones((4, n + 1))
+        points_h[:3, :n] = plan_points.T
+        points_h[:, n] = np.nan
     # Slot M collects the padding grasps' counts and is dropped.
     outer = np.zeros(m + 1, np.int64)
     closing = np.zeros(m + 1, np.int64)
@@ -849,36 +916,105 @@ def _run_numpy(
 
 
 def _make_plan(
-    points: npt.NDArray[np.float64],
+    cloud: PointIndex | npt.NDArray[np.float64],
     rotations: npt.NDArray[np.float64],
     grasps: GraspBatch,
     spec: GripperSpec,
     method: Method,
     batch_pairs: int,
     maps: npt.NDArray[np.float64] | None = None,
-) -> tuple[Iterator[_Batch], npt.NDArray[np.float64]]:
-    """Pick dense or culled work and return it with the point order it indexes into.
+) -> tuple[Iterator[_Batch], npt.NDArray[np.float64], _CloudIndex | None]:
+    """Pick dense or culled work for a non-empty cloud.
 
-    ``maps`` are the ``(M, 3, 4)`` :func:`_scaled_frames` of the grasps (computed when None).
+    ``cloud`` is a :class:`PointIndex` or validated ``(N, 3)`` float64 points (sorted and
+    patched here when the culled path needs it); ``maps`` are the ``(M, 3, 4)``
+    :func:`_scaled_frames` of the grasps (computed when None).
+
+    Returns:
+        ``(plan, points, index)``: the kernel batches, the ``(N, 3)`` points in the order their
+        point indices refer to, and the culling index (None on the dense path).
     """
+    points = cloud.points if isinstance(cloud, PointIndex) else cloud
     m, n = len(grasps), len(points)
     if method == "dense" or (method == "auto" and m * n <= _DENSE_PAIRS):
-        return _dense_plan(m, n, batch_pairs), points
+        return _dense_plan(m, n, batch_pairs), points, None
     if maps is None:
         maps = _scaled_frames(rotations, grasps.centers, grasps.widths, grasps.depths, spec)[0]
-    sorted_points = _sort_points(points)
+    index = cloud.culling if isinstance(cloud, PointIndex) else None
+    if index is None:
+        index = _build_cloud_index(points)
     centers, radii = _bounding_spheres(
         rotations, grasps.centers, grasps.widths, grasps.depths, spec
     )
-    plan = _culled_plan(sorted_points, maps, centers, radii, batch_pairs)
-    return plan, sorted_points.points
+    plan = _culled_plan(index, maps, centers, radii, batch_pairs)
+    return plan, index.sorted.points, index
+
+
+# --- reusable per-cloud index ----------------------------------------------------------------
+
+
+class PointIndex:
+    """A scene's point cloud prepared once for many collision queries.
+
+    Every NumPy function of this module (and :func:`gsr_counts_torch`) accepts a
+    ``PointIndex`` in place of the raw ``(N, 3)`` points and returns exactly the same counts.
+    Building it validates the points and does the per-cloud work of the culled path (sorting
+    the points into x-y columns, cutting them into patches with bounding boxes), which a call
+    with raw points repeats every time: worth it whenever the same cloud meets several grasp
+    batches (a scene's cloud is fixed while its grasps are labelled or filtered batch by batch).
+
+    The index holds a private read-only copy of the points, so later changes to the caller's
+    array do not affect it. An empty cloud (``N = 0``) is allowed (every count is 0).
+
+    Args:
+        points: ``(N, 3)`` scene points in the world frame (finite).
+
+    Raises:
+        ValueError: on a bad shape or NaN/inf points.
+
+    Example::
+
+        index = PointIndex(points)                # once per scene
+        for grasps in batches:
+            n = grasp_collisions(index, grasps)   # == grasp_collisions(points, grasps)
+    """
+
+    __slots__ = ("_culling", "_points")
+
+    def __init__(self, points: npt.ArrayLike) -> None:
+        p = np.array(_check_points(points), dtype=np.float64, order="C", copy=True)
+        p.flags.writeable = False
+        self._points = p
+        self._culling = _build_cloud_index(p) if len(p) else None
+
+    @property
+    def points(self) -> npt.NDArray[np.float64]:
+        """The ``(N, 3)`` float64 points in their original order (read-only)."""
+        return self._points
+
+    @property
+    def culling(self) -> _CloudIndex | None:
+        """The culled path's sorted points and patches (None for an empty cloud)."""
+        return self._culling
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def __repr__(self) -> str:
+        n_patches = 0 if self._culling is None else len(self._culling.patches.start)
+        return f"PointIndex({len(self._points)} points, {n_patches} patches)"
+
+
+def _as_cloud(points: PointIndex | npt.ArrayLike) -> PointIndex | npt.NDArray[np.float64]:
+    """A :class:`PointIndex` as is, anything else validated by :func:`_check_points`."""
+    return points if isinstance(points, PointIndex) else _check_points(points)
 
 
 # --- public NumPy API ------------------------------------------------------------------------
 
 
 def gsr_counts(
-    points: npt.ArrayLike,
+    points: PointIndex | npt.ArrayLike,
     grasps: GraspBatch | npt.ArrayLike,
     spec: GripperSpec = ROBOTIQ_2F85,
     *,
@@ -887,7 +1023,8 @@ def gsr_counts(
     """Points inside each grasp's GSR and inside its closing region, in one pass.
 
     Args:
-        points: ``(N, 3)`` scene points in the world frame (finite).
+        points: ``(N, 3)`` scene points in the world frame (finite), or a :class:`PointIndex`
+            of them (same counts, without the per-cloud work).
         grasps: M grasps, a :class:`GraspBatch` or an ``(M, 9)`` array.
         spec: gripper dimensions.
         method: ``"culled"`` (spatial culling), ``"dense"`` (every pair; for tiny inputs) or
@@ -900,18 +1037,19 @@ def gsr_counts(
         ValueError: on bad shapes or non-finite points/grasps.
     """
     _check_method(method)
-    return _run_numpy(_check_points(points), _as_batch(grasps), spec, method)
+    return _run_numpy(_as_cloud(points), _as_batch(grasps), spec, method)
 
 
 def grasp_collisions(
-    points: npt.ArrayLike,
+    points: PointIndex | npt.ArrayLike,
     grasps: GraspBatch | npt.ArrayLike,
     spec: GripperSpec = ROBOTIQ_2F85,
 ) -> npt.NDArray[np.int64]:
     """The exact collision function C(P, G): number of points inside each grasp's GSR.
 
     Args:
-        points: ``(N, 3)`` scene points in the world frame.
+        points: ``(N, 3)`` scene points in the world frame, or a :class:`PointIndex` of them
+            (build one per scene when it meets many grasp batches).
         grasps: M grasps, a :class:`GraspBatch` or an ``(M, 9)`` array.
         spec: gripper dimensions.
 
@@ -925,17 +1063,20 @@ def grasp_collisions(
 
 
 def grasp_collides(
-    points: npt.ArrayLike,
+    points: PointIndex | npt.ArrayLike,
     grasps: GraspBatch | npt.ArrayLike,
     spec: GripperSpec = ROBOTIQ_2F85,
     threshold: int = 0,
 ) -> npt.NDArray[np.bool_]:
-    """True where more than ``threshold`` points lie in the GSR (the paper uses 0)."""
+    """True where more than ``threshold`` points lie in the GSR (the paper uses 0).
+
+    ``points`` is an ``(N, 3)`` cloud or a :class:`PointIndex` of it.
+    """
     return grasp_collisions(points, grasps, spec) > threshold
 
 
 def empty_grasps(
-    points: npt.ArrayLike,
+    points: PointIndex | npt.ArrayLike,
     grasps: GraspBatch | npt.ArrayLike,
     spec: GripperSpec = ROBOTIQ_2F85,
     min_points: int = DEFAULT_EMPTY_MIN_POINTS,
@@ -943,6 +1084,7 @@ def empty_grasps(
     """True where fewer than ``min_points`` points lie between the fingers.
 
     The closing region is ``d - L < x <= d``, ``|y| < w/2``, ``|z| < h/2`` in the grasp frame.
+    ``points`` is an ``(N, 3)`` cloud or a :class:`PointIndex` of it.
     """
     return gsr_counts(points, grasps, spec).closing < min_points
 
@@ -950,21 +1092,21 @@ def empty_grasps(
 # --- torch API -------------------------------------------------------------------------------
 
 
-def _check_tensors(points: torch.Tensor, grasps_array: torch.Tensor) -> None:
+def _check_tensors(points: torch.Tensor | PointIndex, grasps_array: torch.Tensor) -> None:
     import torch
 
-    if points.ndim != 2 or points.shape[1] != 3:
+    if not isinstance(points, PointIndex) and (points.ndim != 2 or points.shape[1] != 3):
         raise ValueError(f"points must have shape (N, 3), got {tuple(points.shape)}")
     if grasps_array.ndim != 2 or grasps_array.shape[1] != GRASP_ARRAY_LEN:
         raise ValueError(
             f"grasps_array must have shape (M, {GRASP_ARRAY_LEN}), got {tuple(grasps_array.shape)}"
         )
-    if not bool(torch.isfinite(points).all()):
+    if not isinstance(points, PointIndex) and not bool(torch.isfinite(points).all()):
         raise ValueError("points contain NaN/inf; drop invalid depth pixels before calling")
 
 
 def gsr_counts_torch(
-    points: torch.Tensor,
+    points: torch.Tensor | PointIndex,
     grasps_array: torch.Tensor,
     spec: GripperSpec = ROBOTIQ_2F85,
     *,
@@ -972,8 +1114,10 @@ def gsr_counts_torch(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Torch twin of :func:`gsr_counts`: ``(collisions, closing)`` int64 tensors ``(M,)``.
 
-    The counting arithmetic runs in float64 on the device of ``points``; only the culling plan
-    (conservative patch tests and index bookkeeping) is built with NumPy on the CPU.
+    The counting arithmetic runs in float64 on the device of ``points`` (of ``grasps_array``
+    when ``points`` is a :class:`PointIndex`, whose per-cloud culling work is then reused);
+    only the culling plan (conservative patch tests and index bookkeeping) is built with NumPy
+    on the CPU.
 
     Raises:
         ValueError: on bad shapes or non-finite values.
@@ -982,12 +1126,15 @@ def gsr_counts_torch(
 
     _check_method(method)
     _check_tensors(points, grasps_array)
-    device = points.device
     # Validation and the plan reuse the NumPy code (same inputs -> same plan); GraspBatch
     # normalizes v exactly like rotations_torch does.
     batch = GraspBatch.from_array(grasps_array.detach().cpu().double().numpy())
-    pts_np = points.detach().cpu().double().numpy()
-    m, n = len(batch), len(pts_np)
+    cloud: PointIndex | npt.NDArray[np.float64]
+    if isinstance(points, PointIndex):
+        device, cloud = grasps_array.device, points
+    else:
+        device, cloud = points.device, points.detach().cpu().double().numpy()
+    m, n = len(batch), len(cloud)
     if m == 0 or n == 0:
         zeros = torch.zeros(m, dtype=torch.int64, device=device)
         return zeros, zeros.clone()
@@ -996,11 +1143,12 @@ def gsr_counts_torch(
     maps, kappa_y, kappa_x = _scaled_frames_torch(r, g[:, 0:3], g[:, 7], g[:, 8], spec)
     maps = torch.cat([maps, maps.new_zeros(1, 3, 4)])
     kappa_y = torch.cat([kappa_y, kappa_y.new_zeros(1)])
-    plan, sorted_points = _make_plan(
-        pts_np, batch.rotations(), batch, spec, method, _TORCH_BATCH_PAIRS
+    plan, plan_points, _ = _make_plan(
+        cloud, batch.rotations(), batch, spec, method, _TORCH_BATCH_PAIRS
     )
     points_h = torch.ones(4, n + 1, dtype=torch.float64, device=device)
-    points_h[:3, :n] = torch.from_numpy(np.ascontiguousarray(sorted_points.T)).to(device)
+    # A writable copy: torch.from_numpy warns on the read-only arrays of a PointIndex.
+    points_h[:3, :n] = torch.from_numpy(np.array(plan_points.T, order="C")).to(device)
     points_h[:, n] = float("nan")
     outer = torch.zeros(m + 1, dtype=torch.int64, device=device)
     closing = torch.zeros(m + 1, dtype=torch.int64, device=device)
@@ -1028,19 +1176,20 @@ def gsr_counts_torch(
 
 
 def grasp_collisions_torch(
-    points: torch.Tensor,
+    points: torch.Tensor | PointIndex,
     grasps_array: torch.Tensor,
     spec: GripperSpec = ROBOTIQ_2F85,
 ) -> torch.Tensor:
     """Torch twin of :func:`grasp_collisions`: ``(M,)`` int64 GSR point counts.
 
     Args:
-        points: ``(N, 3)`` scene points.
+        points: ``(N, 3)`` scene points, or a :class:`PointIndex` of them.
         grasps_array: ``(M, 9)`` grasps ``(x, v, phi, w, d)``.
         spec: gripper dimensions.
 
     Returns:
-        ``(M,)`` int64 tensor on the device of ``points``, equal to the NumPy counts.
+        ``(M,)`` int64 tensor on the device of ``points`` (of ``grasps_array`` for a
+        :class:`PointIndex`), equal to the NumPy counts.
     """
     return gsr_counts_torch(points, grasps_array, spec)[0]
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from ncd_bench import collision
 from ncd_bench.collision import (
+    PointIndex,
     empty_grasps,
     grasp_collides,
     grasp_collisions,
@@ -390,16 +392,24 @@ def assert_all_paths(
 
     Without ``expected`` (points within round-off of a face) each library's paths must agree
     with its dense path: culling never changes what the float64 evaluation counts (NumPy and
-    torch may round such points differently).
+    torch may round such points differently). The paths run on the raw points and on a
+    :class:`PointIndex` of them.
     """
     t_points, t_grasps = torch.from_numpy(points), torch.from_numpy(grasps.to_array())
+    index = PointIndex(points)
     numpy_paths = {
         m: gsr_counts(points, grasps, spec, method=m) for m in ("culled", "dense", "auto")
+    }
+    numpy_paths |= {
+        f"index {m}": gsr_counts(index, grasps, spec, method=m) for m in ("culled", "auto")
     }
     torch_paths = {
         m: tuple(c.numpy() for c in gsr_counts_torch(t_points, t_grasps, spec, method=m))
         for m in ("culled", "dense")
     }
+    torch_paths["index culled"] = tuple(
+        c.numpy() for c in gsr_counts_torch(index, t_grasps, spec, method="culled")
+    )
     for lib, results in (("numpy", numpy_paths), ("torch", torch_paths)):
         ref = expected if expected is not None else results["dense"]
         for method, (coll, clos) in results.items():
@@ -523,3 +533,112 @@ def test_culling_keeps_isolated_gsr_corners() -> None:
     expected = local_reference(local, widths, grasps.depths, S)
     np.testing.assert_array_equal(expected[0], 8)  # the 8 corners just inside the slab
     assert_all_paths(points, grasps, S, expected)
+
+
+# --- PointIndex: the per-cloud work done once --------------------------------------------------
+
+
+def test_point_index_equals_raw_points() -> None:
+    """One index serves several grasp batches and specs with exactly the raw-points counts."""
+    points, grasps = random_scene(7, 6000, 400)
+    index = PointIndex(points)
+    assert len(index) == len(points)
+    np.testing.assert_array_equal(index.points, points)
+    spec = GripperSpec(finger_width=0.015, height=0.03, approach_distance=0.05)
+    batches = [(grasps, S), (grasps[:37], S), (grasps[100:], spec)]
+    for g, sp in batches:
+        ref = brute_force(points, g, sp)
+        for method in ("culled", "dense", "auto"):
+            raw = gsr_counts(points, g, sp, method=method)
+            ind = gsr_counts(index, g, sp, method=method)
+            for a, b, r in zip(raw, ind, ref, strict=True):
+                np.testing.assert_array_equal(a, r, err_msg=method)
+                np.testing.assert_array_equal(b, r, err_msg=method)
+        np.testing.assert_array_equal(grasp_collisions(index, g, sp), ref[0])
+        np.testing.assert_array_equal(grasp_collides(index, g, sp), ref[0] > 0)
+        np.testing.assert_array_equal(grasp_collides(index, g, sp, threshold=3), ref[0] > 3)
+        np.testing.assert_array_equal(empty_grasps(index, g, sp), empty_grasps(points, g, sp))
+        t_g = torch.from_numpy(g.to_array())
+        coll, clos = gsr_counts_torch(index, t_g, sp)
+        np.testing.assert_array_equal(coll.numpy(), ref[0])
+        np.testing.assert_array_equal(clos.numpy(), ref[1])
+        np.testing.assert_array_equal(grasp_collisions_torch(index, t_g, sp).numpy(), ref[0])
+    # (M, 9) arrays work with an index too.
+    np.testing.assert_array_equal(
+        grasp_collisions(index, grasps.to_array()), grasp_collisions(points, grasps)
+    )
+
+
+def test_point_index_empty_cloud_and_grasps_outside_the_cloud() -> None:
+    g = GraspBatch.from_array(random_scene(8, 800, 50)[1].to_array())
+    empty = PointIndex(np.zeros((0, 3)))
+    assert len(empty) == 0
+    for method in ("culled", "dense", "auto"):
+        counts = gsr_counts(empty, g, method=method)
+        np.testing.assert_array_equal(counts.collisions, np.zeros(len(g), np.int64))
+        np.testing.assert_array_equal(counts.closing, np.zeros(len(g), np.int64))
+    np.testing.assert_array_equal(empty_grasps(empty, g), np.ones(len(g), bool))
+    assert grasp_collisions_torch(empty, torch.from_numpy(g.to_array())).tolist() == [0] * len(g)
+    # No grasps at all.
+    points, _ = random_scene(8, 800, 1)
+    index = PointIndex(points)
+    none = GraspBatch.from_array(np.zeros((0, 9)))
+    assert grasp_collisions(index, none).shape == (0,)
+    assert grasp_collisions_torch(index, torch.zeros(0, 9, dtype=torch.float64)).shape == (0,)
+    # Grasps far outside the cloud (no candidate patch at all), mixed with ones inside it.
+    far = g.to_array().copy()
+    far[::2, :3] += [5.0, -3.0, 2.0]
+    for method in ("culled", "auto"):
+        raw = gsr_counts(points, far, method=method)
+        ind = gsr_counts(index, far, method=method)
+        np.testing.assert_array_equal(ind.collisions, raw.collisions)
+        np.testing.assert_array_equal(ind.closing, raw.closing)
+        np.testing.assert_array_equal(ind.collisions[::2], 0)
+    assert gsr_counts(index, far).collisions[1::2].sum() > 0
+
+
+def test_point_index_copies_and_validates_the_points() -> None:
+    points, grasps = random_scene(9, 2000, 80)
+    before = grasp_collisions(points, grasps)
+    index = PointIndex(points)
+    points[:] = 0.0  # the caller's array changes; the index keeps its own copy
+    np.testing.assert_array_equal(grasp_collisions(index, grasps), before)
+    with pytest.raises(ValueError):
+        index.points[0, 0] = 1.0  # read-only
+    assert "PointIndex(2000 points" in repr(index)
+    # float32 and list inputs are converted like raw points.
+    small = random_scene(9, 300, 1)[0]
+    np.testing.assert_array_equal(
+        PointIndex(small.tolist()).points, PointIndex(small.astype(np.float64)).points
+    )
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        PointIndex(np.zeros((5, 2)))
+    bad = np.zeros((4, 3))
+    bad[1, 2] = np.inf
+    with pytest.raises(ValueError, match="NaN"):
+        PointIndex(bad)
+
+
+@pytest.mark.parametrize(("n_points", "n_balls"), [(300, 5), (5000, 37), (60000, 101)])
+def test_ball_patches_is_conservative(n_points: int, n_balls: int) -> None:
+    """The float32 ball test keeps every patch whose sphere meets a ball, and little else.
+
+    The sizes cover one and several BLAS products per chunk (patch counts below and above
+    ``_BLAS_ITEM_MACS / 96``) and ball counts that do not fill the last product.
+    """
+    rng = np.random.default_rng(n_points)
+    points = rng.uniform(-0.5, 0.5, (n_points, 3)) * [1.0, 1.0, 0.2]
+    cloud = PointIndex(points).culling
+    assert cloud is not None
+    patches = cloud.patches
+    centers = rng.uniform(-0.6, 0.6, (n_balls, 3))
+    radii = rng.uniform(0.0, 0.15, n_balls)
+    slack = 1e-6
+    cand, start = collision._ball_patches(patches, centers, radii, slack)
+    dist = np.linalg.norm(centers[:, None, :] - patches.centers.T[None], axis=2)
+    reach = radii[:, None] + patches.radii[None] + slack
+    for i in range(n_balls):
+        got = np.zeros(len(patches.radii), bool)
+        got[cand[start[i] : start[i + 1]]] = True
+        assert got[dist[i] <= reach[i]].all()  # conservative
+        assert (dist[i][got] <= reach[i][got] + 1e-3).all()  # and not much more
