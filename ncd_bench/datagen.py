@@ -147,6 +147,7 @@ __all__ = [
     "point_labels",
     "sample_surface_grasps",
     "scene_seed",
+    "split_task",
     "training_pool",
     "training_task",
     "validate_shard",
@@ -328,6 +329,35 @@ def _require(ok: bool, name: str, message: str) -> None:
 def scene_seed(task: TaskConfig, index: int) -> int:
     """Seed of training scene ``index`` (never a benchmark scene's seed)."""
     return task.protocol.seed + SEED_OFFSET + index
+
+
+#: Held-out evaluation splits and the shift of their protocol seed (train: 0). Training scene
+#: ``i`` has seed ``protocol.seed + SEED_OFFSET + i``; a shift of 10^5 per split keeps every
+#: split's seeds apart for up to 90 000 scenes.
+SPLITS = {"train": 0, "test-seen": 100_000, "test-novel": 200_000}
+
+
+def split_task(task: TaskConfig, split: str) -> TaskConfig:
+    """The task whose training scenes are the scenes of ``split``.
+
+    * ``train``: the task itself (non-novel objects, seeds ``protocol.seed + SEED_OFFSET + i``);
+    * ``test-seen``: held-out scenes of the same (seen) objects, other seeds;
+    * ``test-novel``: held-out scenes of the novel objects only (never in training data).
+
+    Raises:
+        NcdBenchError: unknown split, or a task without novel objects for ``test-novel``.
+    """
+    if split not in SPLITS:
+        raise NcdBenchError(f"unknown split '{split}'; splits: {', '.join(SPLITS)}")
+    if split == "train":
+        return task
+    protocol = dataclasses.replace(task.protocol, seed=task.protocol.seed + SPLITS[split])
+    if split == "test-seen":
+        return task.replace(name=f"{task.name}[{split}]", protocol=protocol)
+    if not task.objects.novel:
+        raise NcdBenchError(f"task '{task.name}' has no novel objects (objects.novel)")
+    objects = dataclasses.replace(task.objects, names=tuple(task.objects.novel), novel=())
+    return task.replace(name=f"{task.name}[{split}]", protocol=protocol, objects=objects)
 
 
 def training_task(task: TaskConfig, cfg: DatagenConfig) -> TaskConfig:
@@ -580,9 +610,16 @@ def sample_surface_grasps(
     nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     if len(p) == 0:
         raise ValueError("cannot sample grasps around an empty cloud")
-    on_object = np.flatnonzero(np.asarray(object_mask, dtype=bool))
+    # Seeds need a normal: fused clouds can hold a few points whose normal is degenerate
+    # (zero TSDF gradient), which would give NaN approach vectors. When every normal is fine,
+    # ``usable`` is the identity and the draws are the same as without this filter.
+    length = np.linalg.norm(nrm, axis=1)
+    usable = np.flatnonzero(length > 0.5)
+    if len(usable) == 0:
+        raise ValueError("cannot sample grasps: no point of the cloud has a normal")
+    on_object = np.flatnonzero(np.asarray(object_mask, dtype=bool) & (length > 0.5))
     from_objects = rng.random(n) < cfg.object_seed_fraction if len(on_object) else np.zeros(n, bool)
-    seeds = rng.integers(len(p), size=n)
+    seeds = usable[rng.integers(len(usable), size=n)]
     seeds[from_objects] = on_object[rng.integers(len(on_object), size=int(from_objects.sum()))]
     p, nrm = p[seeds], nrm[seeds]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)

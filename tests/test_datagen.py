@@ -304,3 +304,15 @@ def test_config_validates() -> None:
     with pytest.raises(ValueError, match="width_range"):
         DatagenConfig(width_range=(0.08, 0.02))
     assert DatagenConfig().near_miss_pair_count == 3000
+
+
+def test_surface_grasps_skip_points_without_a_normal() -> None:
+    """A fused cloud can hold points with a degenerate (zero) normal: they are never seeds."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.05, 0.05, (50, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (50, 1))
+    nrm[::5] = 0.0
+    g = sample_surface_grasps(pts, nrm, np.ones(50, bool), 500, CFG, rng)
+    assert np.isfinite(g).all()
+    with pytest.raises(ValueError, match="normal"):
+        sample_surface_grasps(pts, np.zeros_like(nrm), np.ones(50, bool), 5, CFG, rng)
