@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast bench figures lint clean
+.PHONY: setup test test-fast bench figures lint clean train eval-ncd
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,12 +25,29 @@ test-fast: $(STAMP)
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
 # BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5); `oracle` is the
 # upper bound of a perfect detector (ground-truth meshes), `random` the lower bound.
-BENCH_POLICIES ?= antipodal oracle random
+BENCH_POLICIES ?= ncd grasp-only antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)
 	$(VENV)/bin/ncd-bench bench real_robot_table $(foreach p,$(BENCH_POLICIES),--policy $(p)) \
 		--out $(BENCH_OUT) --workers $(BENCH_WORKERS) --resume
+
+# Regenerates the shipped weights from scratch: training data of the real-robot table task
+# (its non-novel procedural objects), then training (resumable: rerun after a crash).
+TRAIN_SCENES ?= 160
+TRAIN_DATA ?= data/real_robot_table
+WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
+train: $(STAMP)
+	$(VENV)/bin/ncd-bench datagen real_robot_table --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
+	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data ../../$(TRAIN_DATA) --resume --install $(WEIGHTS)
+
+# NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
+EVAL_SCENES ?= 12
+eval-ncd: $(STAMP)
+	$(VENV)/bin/ncd-bench datagen real_robot_table --split test-seen --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-seen --workers 2
+	$(VENV)/bin/ncd-bench datagen real_robot_table --split test-novel --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-novel --workers 2
+	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --out out/ncd_eval
+	$(PY) bench/bench_ncd.py --data $(TRAIN_DATA)-test-seen --json out/ncd_eval/speed.json
 
 figures: $(STAMP)
 	$(PY) bench/bench_world.py

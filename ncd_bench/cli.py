@@ -132,6 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--no-resume", action="store_true", help="regenerate every shard")
     p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument(
+        "--split",
+        default="train",
+        choices=["train", "test-seen", "test-novel"],
+        help="training scenes, or held-out scenes of the seen / the novel objects",
+    )
 
     p = sub.add_parser("train", help="train the NCD grasp network on datagen shards")
     p.add_argument("config", type=Path, help="training YAML (e.g. tasks/train/ncd.yaml)")
@@ -141,6 +147,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="override out (relative to the config)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this long")
     p.add_argument("--install", type=Path, default=None, help="copy the final weights here")
+
+    p = sub.add_parser("eval-ncd", help="NCD vs the exact collision labels on held-out shards")
+    p.add_argument(
+        "--split",
+        action="append",
+        required=True,
+        metavar="NAME=DIR",
+        help="a split name and its shard folder (repeatable), e.g. seen=data/rrt-test-seen",
+    )
+    p.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--max-scenes", type=int, default=None)
 
     p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
     _add_task_arg(p)
@@ -185,11 +203,11 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         return _cmd_bench(args)
     if args.command == "datagen":
         from ncd_bench.config import load_task
-        from ncd_bench.datagen import generate_dataset
+        from ncd_bench.datagen import generate_dataset, split_task
 
         try:
             manifest_path = generate_dataset(
-                load_task(args.task),
+                split_task(load_task(args.task), args.split),
                 args.scenes,
                 args.out,
                 workers=args.workers,
@@ -221,6 +239,21 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             args.install.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(final, args.install)
             print(f"installed -> {args.install}")
+        return 0
+    if args.command == "eval-ncd":
+        from ncd_bench.models.evaluate import evaluate_ncd
+        from ncd_bench.models.network import load_model
+        from ncd_bench.models.policy import default_weights
+
+        splits = {}
+        for item in args.split:
+            name, sep, folder = item.partition("=")
+            if not sep or not name or not folder:
+                raise NcdBenchError(f"--split wants NAME=DIR, got '{item}'")
+            splits[name] = Path(folder)
+        model, _ = load_model(args.weights or default_weights())
+        evaluate_ncd(model, splits, args.out, max_scenes=args.max_scenes)
+        print((args.out / "ncd_eval.md").read_text())
         return 0
     if args.command == "eval-ap":
         from ncd_bench.evaluation import evaluate_ap_task

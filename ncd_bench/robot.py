@@ -204,7 +204,9 @@ def _pad_span(
 
 
 def _pad_gap(
-    model: mujoco.MjModel, data: mujoco.MjData, pads: tuple[tuple[int, ...], tuple[int, ...]],
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    pads: tuple[tuple[int, ...], tuple[int, ...]],
     closing: np.ndarray,
 ) -> float:
     """Narrowest gap between the left and right pads along ``closing`` (pointing left -> right)."""
@@ -214,8 +216,13 @@ def _pad_gap(
 def _sim_options(scene: mujoco.MjSpec) -> tuple[float, int, int, float, int]:
     """The scene's physics options that the gripper sweep must share (a hashable cache key)."""
     opt = scene.option
-    return (float(opt.timestep), int(opt.integrator), int(opt.cone), float(opt.impratio),
-            int(opt.noslip_iterations))
+    return (
+        float(opt.timestep),
+        int(opt.integrator),
+        int(opt.cone),
+        float(opt.impratio),
+        int(opt.noslip_iterations),
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -302,8 +309,12 @@ def _attach_menagerie_gripper(scene: mujoco.MjSpec) -> None:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, sweep.T_mount_tcp[:3, :3].flatten())
     gripper.body("base_mount").add_site(
-        name="tcp", pos=list(sweep.T_mount_tcp[:3, 3]), quat=list(quat), size=[0.004] * 3,
-        rgba=[1, 0, 0, 1], group=4,
+        name="tcp",
+        pos=list(sweep.T_mount_tcp[:3, 3]),
+        quat=list(quat),
+        size=[0.004] * 3,
+        rgba=[1, 0, 0, 1],
+        group=4,
     )
     scene.attach(gripper, site=scene.site(f"{ARM_PREFIX}flange"), prefix=GRIPPER_PREFIX)
     scene.add_numeric(name=MENAGERIE_TABLE, data=list(sweep.table.ravel()), size=sweep.table.size)
@@ -314,7 +325,9 @@ def add_wrist_camera(scene: mujoco.MjSpec) -> mujoco.MjsCamera:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, T_flange_camera()[:3, :3].flatten())
     flange_body = scene.body(f"{ARM_PREFIX}wrist_3_link")
-    return flange_body.add_camera(name=WRIST_CAMERA_NAME, pos=list(WRIST_CAMERA_POS), quat=list(quat))
+    return flange_body.add_camera(
+        name=WRIST_CAMERA_NAME, pos=list(WRIST_CAMERA_POS), quat=list(quat)
+    )
 
 
 def T_flange_camera() -> np.ndarray:
@@ -374,6 +387,7 @@ class Robot:
         Raises:
             AssetError: the model has no known 2F-85, or a Menagerie one without its width table.
         """
+
         def jid(name: str) -> int:
             return model.joint(name).id
 
@@ -387,8 +401,10 @@ class Robot:
             gripper_joints = fingers
             actuator = f"{GRIPPER_PREFIX}fingers"
             width_tendon = model.tendon(f"{GRIPPER_PREFIX}width").id
-            pad_groups = ((model.geom(f"{GRIPPER_PREFIX}left_pad").id,),
-                          (model.geom(f"{GRIPPER_PREFIX}right_pad").id,))
+            pad_groups = (
+                (model.geom(f"{GRIPPER_PREFIX}left_pad").id,),
+                (model.geom(f"{GRIPPER_PREFIX}right_pad").id,),
+            )
             width_table = None
         elif has(mujoco.mjtObj.mjOBJ_ACTUATOR, f"{GRIPPER_PREFIX}{MENAGERIE_ACTUATOR}"):
             gripper = "menagerie"
@@ -414,9 +430,8 @@ class Robot:
                 "build it with ncd_bench.robot.attach_robot"
             )
         base = model.body(f"{ARM_PREFIX}base").id
-        robot_bodies = frozenset(
-            b for b in range(model.nbody) if _is_descendant(model, b, base)
-        )
+        robot_bodies = frozenset(b for b in range(model.nbody) if _is_descendant(model, b, base))
+
         # Finger bodies by name: ours has one per side, Menagerie's a whole 4-bar linkage per side
         # (driver, coupler, spring link, follower, pad, silicone pad).
         def side_bodies(side: str) -> frozenset[int]:
@@ -503,7 +518,9 @@ class Robot:
     def T_world_flange(self, data: mujoco.MjData) -> np.ndarray:
         return pose_matrix(data.site_xpos[self.flange_site], data.site_xmat[self.flange_site])
 
-    def set_configuration(self, data: mujoco.MjData, q: np.ndarray, width: float | None = None) -> None:
+    def set_configuration(
+        self, data: mujoco.MjData, q: np.ndarray, width: float | None = None
+    ) -> None:
         """Place the arm (and optionally the fingers) kinematically, at rest, servos holding there.
 
         For setting up a scene, not for executing grasps (that goes through :meth:`move_joints`).
@@ -565,7 +582,10 @@ class Robot:
 
 
 def joint_trajectory(
-    q_start: np.ndarray, q_goal: np.ndarray, dt: float, speed_fraction: float = DEFAULT_SPEED_FRACTION
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    dt: float,
+    speed_fraction: float = DEFAULT_SPEED_FRACTION,
 ) -> tuple[np.ndarray, np.ndarray]:
     """A minimum-jerk joint trajectory from ``q_start`` to ``q_goal`` sampled every ``dt``.
 
@@ -588,7 +608,9 @@ def joint_trajectory(
 StepCallback = Callable[[mujoco.MjData], bool | None]
 
 
-def step(model: mujoco.MjModel, data: mujoco.MjData, n: int = 1, callback: StepCallback | None = None) -> bool:
+def step(
+    model: mujoco.MjModel, data: mujoco.MjData, n: int = 1, callback: StepCallback | None = None
+) -> bool:
     """Advance physics ``n`` steps; stop early (return True) when ``callback`` returns True.
 
     Raises:

@@ -1,0 +1,188 @@
+"""Evaluations of the learned NCD (issue 5, evaluations 1 and 2).
+
+:func:`evaluate_ncd`: the NCD ``f(z, G) > 0.5`` against the exact collision label ``C(P, G) > 0``
+on held-out datagen shards (``ncd-bench datagen TASK --split test-seen`` / ``test-novel``): the
+labels come from the complete scene geometry, the NCD sees only the observed (fused, noisy)
+cloud. For reference the same metrics are given for the exact check run on the *observed* cloud
+(what a policy without ground truth can compute: it misses what the cameras did not see).
+Positive class = *collides*. Metrics per split and per pair kind (surface grasps, near-misses):
+accuracy, balanced accuracy, precision, recall, AUROC.
+
+:func:`time_ncd`: seconds of the scene latent (once per scene) and of ``f`` for M grasps,
+against the exact check for the same grasps on the same observed cloud.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import rankdata
+from tqdm import tqdm
+
+from ncd_bench.collision import grasp_collides
+from ncd_bench.datagen import load_shard
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.models.network import NCDGraspNet
+
+__all__ = ["binary_metrics", "evaluate_ncd", "ncd_probabilities", "time_ncd"]
+
+
+def binary_metrics(
+    truth: np.ndarray, score: np.ndarray, threshold: float = 0.5
+) -> dict[str, float]:
+    """Metrics of ``score > threshold`` predicting the boolean ``truth`` (positive = True).
+
+    AUROC is the Mann-Whitney statistic of ``score`` (ties count half); NaN with one class.
+    """
+    truth = np.asarray(truth, dtype=bool)
+    score = np.asarray(score, dtype=np.float64)
+    pred = score > threshold
+    tp = int((pred & truth).sum())
+    tn = int((~pred & ~truth).sum())
+    fp = int((pred & ~truth).sum())
+    fn = int((~pred & truth).sum())
+    n_pos, n_neg = tp + fn, tn + fp
+    recall = tp / n_pos if n_pos else float("nan")
+    specificity = tn / n_neg if n_neg else float("nan")
+    if n_pos and n_neg:
+        ranks = rankdata(score)
+        auroc = (ranks[truth].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg)
+    else:
+        auroc = float("nan")
+    return {
+        "n": int(len(truth)),
+        "positives": n_pos,
+        "accuracy": (tp + tn) / max(len(truth), 1),
+        "balanced_accuracy": 0.5 * (recall + specificity),
+        "precision": tp / (tp + fp) if tp + fp else float("nan"),
+        "recall": recall,
+        "specificity": specificity,
+        "auroc": float(auroc),
+    }
+
+
+@torch.no_grad()
+def ncd_probabilities(
+    model: NCDGraspNet, points: np.ndarray, normals: np.ndarray, grasps: np.ndarray
+) -> np.ndarray:
+    """Collision-free probabilities ``f`` of ``(M, 9)`` grasps in the scene of a cloud."""
+    p = torch.from_numpy(np.asarray(points, dtype=np.float32))
+    n = torch.from_numpy(np.asarray(normals, dtype=np.float32))
+    fields = model.fields(p, n)
+    g = torch.from_numpy(np.asarray(grasps, dtype=np.float32))
+    out = [torch.sigmoid(model.ncd(fields, g[i : i + 8192])) for i in range(0, len(g), 8192)]
+    return torch.cat(out).numpy() if out else np.zeros(0)
+
+
+def evaluate_ncd(
+    model: NCDGraspNet,
+    splits: Mapping[str, Path],
+    out: Path | None = None,
+    max_scenes: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """NCD vs the exact labels on held-out shards (module docstring).
+
+    Args:
+        model: the trained network (eval mode).
+        splits: split name -> folder of datagen shards.
+        out: write ``ncd_eval.json`` and ``ncd_eval.md`` here.
+        max_scenes: at most this many shards per split.
+    """
+    results: dict[str, Any] = {}
+    for split, folder in splits.items():
+        files = sorted(Path(folder).glob("scene_*.npz"))[:max_scenes]
+        if not files:
+            raise FileNotFoundError(f"no shards in {folder} for split {split}")
+        truth, f_all, exact_obs, near = [], [], [], []
+        for path in tqdm(files, desc=f"NCD eval {split}", disable=not progress, leave=False):
+            a = load_shard(path)
+            f = ncd_probabilities(model, a["points"], a["normals"], a["ncd_grasps"])
+            truth.append(a["ncd_collision"] == 1)
+            f_all.append(f)
+            exact_obs.append(
+                grasp_collides(
+                    a["points"].astype(np.float64), GraspBatch.from_array(a["ncd_grasps"])
+                )
+            )
+            near.append(a["ncd_near_miss"] == 1)
+        t, f, e, nm = (np.concatenate(x) for x in (truth, f_all, exact_obs, near))
+        entry: dict[str, Any] = {"scenes": len(files)}
+        for kind, sel in (("all", np.ones_like(t)), ("surface", ~nm), ("near_miss", nm)):
+            entry[kind] = {
+                "ncd": binary_metrics(t[sel], 1.0 - f[sel]),
+                "exact_on_observed_cloud": binary_metrics(t[sel], e[sel].astype(np.float64)),
+            }
+        results[split] = entry
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "ncd_eval.json").write_text(json.dumps(results, indent=2))
+        (out / "ncd_eval.md").write_text(ncd_eval_markdown(results))
+    return results
+
+
+def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
+    """The results of :func:`evaluate_ncd` as a Markdown table."""
+    lines = [
+        "| split | pairs | detector | balanced acc. | accuracy | precision | recall | AUROC |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for split, entry in results.items():
+        for kind in ("all", "surface", "near_miss"):
+            for det, label in (
+                ("ncd", "NCD f(z, G)"),
+                ("exact_on_observed_cloud", "exact C(P_obs, G)"),
+            ):
+                m = entry[kind][det]
+                auroc = "" if det != "ncd" else f"{m['auroc']:.3f}"
+                lines.append(
+                    f"| {split} ({entry['scenes']} scenes) | {kind} ({m['n']}) | {label} | "
+                    f"{100 * m['balanced_accuracy']:.1f}% | {100 * m['accuracy']:.1f}% | "
+                    f"{100 * m['precision']:.1f}% | {100 * m['recall']:.1f}% | {auroc} |"
+                )
+    lines.append("")
+    lines.append(
+        "Positive class: the grasp collides (exact C(P, G) > 0 on the complete scene geometry). "
+        "NCD and the exact check on the observed cloud both see only the fused camera cloud."
+    )
+    return "\n".join(lines) + "\n"
+
+
+@torch.no_grad()
+def time_ncd(
+    model: NCDGraspNet,
+    points: np.ndarray,
+    normals: np.ndarray,
+    grasps: GraspBatch,
+    repeats: int = 3,
+) -> dict[str, float]:
+    """Median seconds: the scene latent (``fields``), ``f`` for the grasps, the exact check."""
+    p = torch.from_numpy(np.asarray(points, dtype=np.float32))
+    n = torch.from_numpy(np.asarray(normals, dtype=np.float32))
+    g = torch.from_numpy(grasps.to_array().astype(np.float32))
+    pts64 = np.asarray(points, dtype=np.float64)
+    t_z, t_f, t_exact = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fields = model.fields(p, n)
+        t1 = time.perf_counter()
+        for i in range(0, len(g), 8192):
+            model.ncd(fields, g[i : i + 8192])
+        t2 = time.perf_counter()
+        grasp_collides(pts64, grasps)
+        t3 = time.perf_counter()
+        t_z.append(t1 - t0)
+        t_f.append(t2 - t1)
+        t_exact.append(t3 - t2)
+    return {
+        "latent_s": float(np.median(t_z)),
+        "ncd_s": float(np.median(t_f)),
+        "exact_s": float(np.median(t_exact)),
+    }

@@ -1,0 +1,300 @@
+"""Tests for ncd_bench.models: backbone, heads, NCD, loss, training, weights, learned policies."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from ncd_bench.config import ConfigError, load_task
+from ncd_bench.datagen import DatagenConfig, generate_dataset, load_shard
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.gripper import FINGER_WIDTH
+from ncd_bench.labels import LabelConfig
+from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
+from ncd_bench.models.detector import farthest_point_sampling
+from ncd_bench.models.losses import LossConfig, scene_loss
+from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
+from ncd_bench.models.network import ModelConfig, NCDGraspNet, config_hash, load_model, save_model
+from ncd_bench.models.policy import SHIPPED_WEIGHTS
+from ncd_bench.models.targets import SceneTargets, label_quality
+from ncd_bench.models.train import load_train_config, train
+
+NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
+CFG = DatagenConfig(
+    ncd_pairs=2000,
+    max_points=8000,
+    labels=LabelConfig(point_spacing=0.012, views_per_point=3),
+    ncd_round=20_000,
+    ncd_max_candidates=120_000,
+)
+SMALL_LOSS = LossConfig(num_points=4096, num_seeds=64, ncd_pairs=512, reg_seeds=16)
+
+needs_weights = pytest.mark.skipif(
+    not SHIPPED_WEIGHTS.is_file(), reason=f"no shipped weights at {SHIPPED_WEIGHTS} (make train)"
+)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = load_task("smoke")
+    task = base.replace(objects=replace(base.objects, names=NAMES, count=3))
+    out = tmp_path_factory.mktemp("models-data")
+    generate_dataset(task, 2, out, progress=False, cfg=CFG)
+    return out
+
+
+@pytest.fixture(scope="module")
+def shard(dataset: Path) -> dict[str, np.ndarray]:
+    return load_shard(dataset / "scene_00000.npz")
+
+
+# --- building blocks -------------------------------------------------------------------------
+
+
+def test_positional_encoding_has_the_nerf_layout() -> None:
+    x = torch.tensor([[0.25, -0.5]])
+    enc = positional_encoding(x, 8)
+    assert enc.shape == (1, 2 * 17)
+    assert torch.allclose(enc[0, :2], x[0])
+    # channel 0, frequency 0: sin(pi x)
+    assert math.isclose(float(enc[0, 2]), math.sin(math.pi * 0.25), abs_tol=1e-6)
+
+
+def test_keypoints_lie_on_the_gripper() -> None:
+    # approach straight down at the origin, closing axis along world y (phi = 0 for v = -z)
+    g = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 0.0, 0.06, 0.02]])
+    k = gsr_keypoints(g)[0]
+    assert torch.allclose(k[0], g[0, :3])  # the centre
+    # fingertips: d = 0.02 below the centre along the approach, w/2 + w_f/2 to each side
+    tips = k[1:3]
+    assert torch.allclose(tips[:, 2], torch.full((2,), 0.08))
+    assert torch.allclose(tips[:, 1].abs(), torch.full((2,), 0.03 + FINGER_WIDTH / 2))
+    assert float(tips[0, 1]) * float(tips[1, 1]) < 0
+    assert bool((k[7:, 2] > 0.1).all())  # palm and approach path behind the centre
+
+
+def test_fast_conv3d_matches_the_reference() -> None:
+    torch.manual_seed(0)
+    fast = Conv3d(8, 8, 3, padding=1)
+    ref = torch.nn.Conv3d(8, 8, 3, padding=1)
+    ref.load_state_dict(fast.state_dict())
+    x = torch.randn(1, 8, 8, 8, 8)
+    assert torch.allclose(fast(x), ref(x), atol=1e-4)
+
+
+def test_voxelize_and_sample_a_field() -> None:
+    grid = GridSpec()
+    pts = torch.tensor([[0.0, 0.0, 0.05], [0.1, -0.1, 0.02], [5.0, 0.0, 0.0]])  # last: outside
+    nrm = torch.tensor([[0.0, 0.0, 1.0]] * 3)
+    vox = voxelize(pts, nrm, grid)
+    assert vox.shape == (1, 8, *grid.shape)
+    assert int(vox[0, 0].sum()) == 2  # two occupied voxels; the outside point is dropped
+    fine, coarse = VoxelUNet()(vox)
+    feats = sample_field(coarse, pts, grid)
+    assert feats.shape == (3, coarse.shape[1])
+    assert torch.equal(feats[2], torch.zeros_like(feats[2]))  # outside the grid reads zero
+
+
+def test_farthest_point_sampling_spreads_out() -> None:
+    pts = torch.tensor([[0.0, 0, 0], [0.01, 0, 0], [1.0, 0, 0], [0.5, 0, 0]])
+    idx = farthest_point_sampling(pts, 2, start=0)
+    assert idx.tolist() == [0, 2]
+
+
+def test_label_quality_orders_good_above_bad() -> None:
+    q = label_quality(
+        np.array([0.2, 1.2, 0.4, 0.0]), np.array([0, 0, 1, 0]), np.array([0, 0, 0, 0])
+    )
+    assert q[0] == pytest.approx(1.0) and q[1] > 0 and q[2] == 0 and q[3] == 0
+
+
+def test_seed_targets_reflect_the_labels(shard: dict[str, np.ndarray]) -> None:
+    cfg = ModelConfig().detector
+    tg = SceneTargets(shard, cfg)
+    good = label_quality(shard["label_mu"], shard["label_collision"], shard["label_empty"]) > 0
+    assert good.any()
+    # a seed at the grasp point of a good label sees that label's view as a labelled view
+    i = int(np.flatnonzero(good)[0])
+    points = shard["label_grasp_points"][i : i + 1].astype(np.float32)
+    st = tg.seeds(points, np.array([0]), np.random.default_rng(0))
+    assert st.view_mask[0, tg.view[i]]
+    assert st.view_target[0, tg.view[i]] >= tg.quality[i] - 1e-6
+    assert st.score_mask.any()
+
+
+# --- loss, training, weights -----------------------------------------------------------------
+
+
+def test_loss_terms_are_finite_and_switchable(shard: dict[str, np.ndarray]) -> None:
+    torch.manual_seed(0)
+    model = NCDGraspNet()
+    tg = SceneTargets(shard, model.cfg.detector)
+    out = scene_loss(model, shard, tg, SMALL_LOSS, np.random.default_rng(0))
+    for key in ("total", "grasp", "collision", "reg", "ffc", "sym", "sa"):
+        assert torch.isfinite(out[key]), key
+    assert float(out["grasp"]) > 0 and float(out["collision"]) > 0
+    off = replace(SMALL_LOSS, use_collision=False, use_regularizers=False)
+    out_off = scene_loss(model, shard, tg, off, np.random.default_rng(0))
+    assert float(out_off["collision"]) == 0 and float(out_off["reg"]) == 0
+    assert float(out_off["total"]) == pytest.approx(float(out_off["grasp"]))
+
+
+def test_a_tiny_training_run_lowers_the_loss(shard: dict[str, np.ndarray]) -> None:
+    torch.manual_seed(0)
+    model = NCDGraspNet()
+    tg = SceneTargets(shard, model.cfg.detector)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(12):
+        out = scene_loss(model, shard, tg, SMALL_LOSS, np.random.default_rng(0))  # same draws
+        opt.zero_grad()
+        out["total"].backward()
+        opt.step()
+        losses.append(float(out["total"]))
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def test_train_writes_curves_checkpoints_and_resumes(dataset: Path, tmp_path: Path) -> None:
+    cfg_path = tmp_path / "train.yaml"
+    cfg_path.write_text(
+        yaml.safe_dump(
+            {
+                "data": str(dataset),
+                "out": "run",
+                "epochs": 1,
+                "val_scenes": 1,
+                "loss": {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16},
+            }
+        )
+    )
+    cfg, base = load_train_config(cfg_path)
+    final = train(cfg, base, progress=False)
+    run = tmp_path / "run"
+    for name in ("metrics.csv", "curves.png", "last.pt", "model.pt", "config.json"):
+        assert (run / name).is_file(), name
+    cfg2, _ = load_train_config(cfg_path, epochs=2)
+    train(cfg2, base, resume=True, progress=False)
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]  # resumed at epoch 2, epoch 1 kept
+    model, meta = load_model(final)
+    assert meta["trained_epochs"] == 2 and meta["train_scenes"] == 1
+
+
+def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("data: x\nout: y\nepochs: 2\nlearning_rate: 0.1\n")
+    with pytest.raises(ConfigError, match="learning_rate"):
+        load_train_config(p)
+
+
+def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = NCDGraspNet()
+    path = tmp_path / "m.pt"
+    save_model(path, model, {"note": "test"})
+    loaded, meta = load_model(path, expected=ModelConfig())
+    assert meta == {"note": "test"}
+    for (k, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), k
+    other = replace(ModelConfig(), coarse_channels=16)
+    assert config_hash(other) != config_hash(ModelConfig())
+    with pytest.raises(NcdBenchError, match="model config"):
+        load_model(path, expected=other)
+    blob = torch.load(path, weights_only=True)
+    blob["config_hash"] = "0" * 16
+    torch.save(blob, path)
+    with pytest.raises(NcdBenchError, match="does not match"):
+        load_model(path)
+    with pytest.raises(NcdBenchError, match="not found"):
+        load_model(tmp_path / "missing.pt")
+
+
+# --- shipped weights -------------------------------------------------------------------------
+
+
+@needs_weights
+def test_shipped_weights_plan_deterministically(shard: dict[str, np.ndarray]) -> None:
+    model, meta = load_model(SHIPPED_WEIGHTS)
+    assert SHIPPED_WEIGHTS.stat().st_size <= 20 * 2**20
+    a = model.plan(shard["points"], shard["normals"], rng=np.random.default_rng(3))
+    b = model.plan(shard["points"], shard["normals"], rng=np.random.default_rng(3))
+    assert len(a.grasps) > 0
+    assert np.array_equal(a.grasps.to_array(), b.grasps.to_array())
+    assert np.all(np.diff(a.grasps.scores) <= 1e-12)  # ranked best first
+    assert np.all((a.f >= 0) & (a.f <= 1))
+
+
+@needs_weights
+def test_ncd_separates_grasps_through_and_around_an_isolated_box() -> None:
+    """A 6 cm box on the table: grasps whose fingers pass through it collide, grasps that
+    straddle it from above (opening 8 cm) are free; NCD must agree with the exact check."""
+    import trimesh
+
+    from ncd_bench.collision import grasp_collides
+
+    model, _ = load_model(SHIPPED_WEIGHTS)
+    box = trimesh.creation.box((0.06, 0.06, 0.06))
+    box.apply_translation((0.0, 0.0, 0.03))
+    pts, idx = trimesh.sample.sample_surface_even(box, 6000, seed=0)
+    nrm = box.face_normals[idx]
+    keep = pts[:, 2] > 1e-4  # the camera does not see the bottom face
+    table = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 60), np.linspace(-0.2, 0.2, 60)), -1)
+    table = np.column_stack([table.reshape(-1, 2), np.zeros(3600)])
+    table = table[(np.abs(table[:, 0]) > 0.035) | (np.abs(table[:, 1]) > 0.035)]
+    cloud = np.concatenate([pts[keep], table]).astype(np.float32)
+    normals = np.concatenate([nrm[keep], np.tile([0.0, 0.0, 1.0], (len(table), 1))])
+    free = GraspBatch.from_array(
+        [[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, 0.08, 0.02] for a in (0.0, 0.5, 1.0, 1.57)]
+    )
+    # same approach, fingers 1.5 cm inside the box (width 3 cm < 6 cm): through it
+    through = GraspBatch.from_array(
+        [[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, 0.03, 0.02] for a in (0.0, 0.5, 1.0, 1.57)]
+    )
+    grasps = GraspBatch.concatenate([free, through])
+    exact = grasp_collides(cloud, grasps)
+    assert not exact[:4].any() and exact[4:].all()
+    with torch.no_grad():
+        p, n = torch.from_numpy(cloud), torch.from_numpy(normals.astype(np.float32))
+        f = torch.sigmoid(
+            model.ncd(model.fields(p, n), torch.from_numpy(grasps.to_array()).float())
+        )
+    assert bool((f[:4] > 0.5).all()) and bool((f[4:] < 0.5).all()), f
+
+
+@needs_weights
+@pytest.mark.slow
+def test_learned_policies_run_through_the_runner_and_the_env(tmp_path: Path) -> None:
+    import gymnasium as gym
+
+    from ncd_bench.bench import run_benchmark
+
+    out = tmp_path / "bench"
+    run_benchmark("smoke", ["ncd", "grasp-only"], out, progress=False, scenes=1)
+    report = (out / "report.md").read_text()
+    assert "| ncd |" in report and "| grasp-only |" in report
+
+    import ncd_bench.envs  # noqa: F401  (registers NCDGrasp-v0)
+    from ncd_bench.fusion import PointCloud
+    from ncd_bench.perception import Observation
+    from ncd_bench.policies import PlanContext, make_policy
+
+    env = gym.make("NCDGrasp-v0", task="smoke")
+    obs, _ = env.reset(seed=0)
+    mask = obs["mask"] == 1
+    cloud = PointCloud(points=obs["points"][mask], normals=obs["normals"][mask])
+    grasps = make_policy("ncd").plan(
+        Observation(views=(), intrinsics=None, cloud=cloud),
+        PlanContext(rng=np.random.default_rng(0)),
+    )
+    assert len(grasps) > 0
+    obs, reward, terminated, truncated, info = env.step(grasps.to_array()[0].astype(np.float32))
+    assert "outcome" in info
+    env.close()
