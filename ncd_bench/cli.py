@@ -160,6 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--max-scenes", type=int, default=None)
 
+    p = sub.add_parser("figures-ncd", help="pictures like the paper's Figs. 4-6")
+    p.add_argument("--data", type=Path, required=True, help="held-out shard folder")
+    p.add_argument("--split", default="test-seen", choices=["train", "test-seen", "test-novel"])
+    p.add_argument("--task", default="real_robot_table", help="the task the shards came from")
+    p.add_argument("--index", type=int, default=0, help="scene index in the folder")
+    p.add_argument("--report", type=Path, default=None, help="a bench report.json (Fig. 6)")
+    p.add_argument("--weights", type=Path, default=None)
+    p.add_argument("--out", type=Path, required=True)
+
     p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
     _add_task_arg(p)
     p.add_argument("--policy", action="append", required=True, dest="policies")
@@ -254,6 +263,28 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         model, _ = load_model(args.weights or default_weights())
         evaluate_ncd(model, splits, args.out, max_scenes=args.max_scenes)
         print((args.out / "ncd_eval.md").read_text())
+        return 0
+    if args.command == "figures-ncd":
+        from ncd_bench.datagen import load_shard
+        from ncd_bench.models import figures
+        from ncd_bench.models.network import load_model
+        from ncd_bench.models.policy import default_weights
+
+        model, _ = load_model(args.weights or default_weights())
+        args.out.mkdir(parents=True, exist_ok=True)
+        arrays = load_shard(args.data / f"scene_{args.index:05d}.npz")
+        summary: dict = {"scene": args.index, "split": args.split}
+        summary["fig4"] = figures.score_maps(model, arrays, args.out / "fig4_scores.png")
+        truth = figures.shard_scene_points(args.task, args.split, args.index)
+        summary["fig5_top20_collision_fraction"] = figures.collision_panels(
+            model, arrays, truth, args.out / "fig5_collisions.png"
+        )
+        if args.report is not None:
+            summary["fig6"] = figures.collision_rate_figure(
+                args.report, args.out / "fig6_collision_rates.png"
+            )
+        (args.out / "figures.json").write_text(json.dumps(summary, indent=2))
+        print(json.dumps(summary, indent=2))
         return 0
     if args.command == "eval-ap":
         from ncd_bench.evaluation import evaluate_ap_task

@@ -29,6 +29,8 @@ from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
 from ncd_bench.perception import Observation
 from ncd_bench.scene import TABLE_TOP_Z
 
+#: The learned policies; ``NAME@WEIGHTS`` runs one with another weight file.
+LEARNED_POLICIES = ("ncd", "grasp-only")
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
 
@@ -81,11 +83,23 @@ def available_policies() -> list[str]:
 def make_policy(name: str) -> Policy:
     """Build the policy called ``name``.
 
+    ``ncd@PATH`` / ``grasp-only@PATH`` are the learned policies with the weights at ``PATH``.
+
     Raises:
-        NcdBenchError: unknown name (the message lists the available ones).
+        NcdBenchError: unknown name (the message lists the available ones), missing weights.
     """
     if name in _BUILTIN:
         return _BUILTIN[name]()
+    base, sep, weights = name.partition("@")
+    if sep and base in LEARNED_POLICIES:
+        # "ncd@runs/ablation/model.pt": a learned policy with other weights
+        from pathlib import Path
+
+        from ncd_bench.models.policy import LearnedPolicy
+
+        if not Path(weights).is_file():
+            raise NcdBenchError(f"policy '{name}': no weights file {weights}")
+        return LearnedPolicy(name=name, use_ncd=base == "ncd", weights=Path(weights))
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
             return ep.load()()
@@ -287,6 +301,15 @@ def _ncd_policy() -> Policy:
     from ncd_bench.models.policy import LearnedPolicy
 
     return LearnedPolicy(name="ncd", use_ncd=True)
+
+
+@register_policy("ncd-refine")
+def _ncd_refine_policy() -> Policy:
+    """``ncd`` plus gradient steps on the best grasps through the NCD (the relaxed eq. 5)."""
+    from ncd_bench.models.network import InferenceConfig
+    from ncd_bench.models.policy import LearnedPolicy
+
+    return LearnedPolicy(name="ncd-refine", use_ncd=True, inference=InferenceConfig(refine_steps=8))
 
 
 @register_policy("grasp-only")

@@ -298,3 +298,34 @@ def test_learned_policies_run_through_the_runner_and_the_env(tmp_path: Path) -> 
     obs, reward, terminated, truncated, info = env.step(grasps.to_array()[0].astype(np.float32))
     assert "outcome" in info
     env.close()
+
+
+def test_policy_names_with_weights(tmp_path: Path) -> None:
+    from ncd_bench.models.policy import LearnedPolicy
+    from ncd_bench.policies import available_policies, make_policy
+
+    assert {"ncd", "grasp-only", "ncd-refine"} <= set(available_policies())
+    path = tmp_path / "m.pt"
+    save_model(path, NCDGraspNet())
+    p = make_policy(f"grasp-only@{path}")
+    assert isinstance(p, LearnedPolicy) and not p.use_ncd and p.weights == path
+    with pytest.raises(NcdBenchError, match="no weights file"):
+        make_policy(f"ncd@{tmp_path / 'missing.pt'}")
+
+
+def test_untrained_model_still_plans_and_refine_raises_f(shard: dict[str, np.ndarray]) -> None:
+    """Low graspness everywhere (an untrained net) still gives seeds (min_candidates), and the
+    refinement steps never lower the NCD's f of the grasps they move."""
+    from ncd_bench.models.network import InferenceConfig
+
+    torch.manual_seed(0)
+    model = NCDGraspNet().eval()
+    # objectness logits of an untrained net sit near 0.5: accept every point as an object
+    cfg = InferenceConfig(objectness_threshold=0.0, num_seeds=32)
+    r = model.plan(shard["points"], shard["normals"], cfg=cfg)
+    assert len(r.candidates) > 0
+    r2 = model.plan(
+        shard["points"], shard["normals"], cfg=replace(cfg, refine_steps=4, refine_top=8)
+    )
+    top = np.argsort(-(r.s_grasp * r.f))[:8]
+    assert np.all(r2.f[top] >= r.f[top] - 1e-3)

@@ -59,6 +59,8 @@ class InferenceConfig:
         num_seeds: Farthest-point-sampled seeds.
         objectness_threshold: Seeds need an objectness probability above this.
         graspness_threshold: ...and a graspness above this (normalized units, see targets).
+        min_candidates: When fewer points pass both thresholds, the this many object points of
+            highest graspness are the candidates instead.
         views_per_seed: Best views kept per seed.
         bins_per_view: Best (angle, depth) bins kept per view.
         max_approach_z: Views whose approach points up more than this are skipped (from below
@@ -67,18 +69,27 @@ class InferenceConfig:
             labels' admissible cone).
         nms_translation: NMS distance [m].
         nms_rotation_deg: NMS angle [deg].
+        refine_steps: ``ncd-refine`` gradient steps (0: off); see :meth:`NCDGraspNet.refine`.
+        refine_top: Grasps refined (the best by s_grasp x f).
+        refine_step: Length of one step in (x, w) [m].
+        refine_max_shift: Largest total change of (x, w) [m].
     """
 
     num_points: int = 8192
     num_seeds: int = 256
     objectness_threshold: float = 0.5
     graspness_threshold: float = 0.1
+    min_candidates: int = 128
     views_per_seed: int = 1
     bins_per_view: int = 4
     max_approach_z: float = 0.5
     max_view_angle: float = math.radians(60.0)
     nms_translation: float = 0.03
     nms_rotation_deg: float = 30.0
+    refine_steps: int = 0
+    refine_top: int = 64
+    refine_step: float = 0.001
+    refine_max_shift: float = 0.008
 
 
 @dataclass(frozen=True)
@@ -198,9 +209,14 @@ class NCDGraspNet(nn.Module):
         feats = self.heads.point_features(fields, p, n)
         obj_logit, gness = self.heads.point_scores(feats)
         obj = torch.sigmoid(obj_logit)
-        cand = torch.nonzero(
-            (obj > cfg.objectness_threshold) & (gness > cfg.graspness_threshold)
-        ).squeeze(1)
+        is_obj = obj > cfg.objectness_threshold
+        cand = torch.nonzero(is_obj & (gness > cfg.graspness_threshold)).squeeze(1)
+        if len(cand) < cfg.min_candidates:
+            # Few confident points (a hard scene, small objects): the most graspable object
+            # points instead, so that a scene with objects always gets seeds.
+            ranked = torch.where(is_obj, gness, torch.full_like(gness, -math.inf))
+            k = min(cfg.min_candidates, int(is_obj.sum()))
+            cand = torch.topk(ranked, k).indices
         if len(cand) == 0:
             z = np.zeros(0)
             return PlanResult(empty, empty, z, z, pts, obj.numpy(), gness.numpy(), timings)
@@ -239,6 +255,9 @@ class NCDGraspNet(nn.Module):
         timings["operation"] = t3 - t2
         if use_ncd:
             f = torch.sigmoid(self.ncd(fields, cand_g))
+            if cfg.refine_steps > 0:
+                cand_g, f = self.refine(fields, cand_g, f * s_grasp, cfg)
+                timings["refine"] = time.perf_counter() - t3
             s_total = s_grasp * f
             f_np = f.numpy().astype(np.float64)
         else:
@@ -262,6 +281,46 @@ class NCDGraspNet(nn.Module):
             gness.numpy(),
             timings,
         )
+
+    def refine(
+        self,
+        fields: tuple[torch.Tensor, ...],
+        grasps: torch.Tensor,
+        scores: torch.Tensor,
+        cfg: InferenceConfig,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``ncd-refine``: gradient steps on the best grasps through the differentiable NCD.
+
+        The relaxed problem of eq. 5: the ``refine_top`` best grasps (by ``scores``) move their
+        centre x and width w (approach, angle and depth stay: they are the detector's discrete
+        choices) to maximize ``log f(z, G)``, by normalized gradient steps of ``refine_step``
+        metres, at most ``refine_max_shift`` in all, and the width stays within the stroke.
+
+        Returns the grasps (refined rows replaced) and their new ``f``.
+        """
+        k = min(cfg.refine_top, len(grasps))
+        top = torch.topk(scores, k).indices
+        g0 = grasps[top].detach()
+        delta = torch.zeros((k, 4), dtype=g0.dtype)  # dx, dy, dz, dw
+        for _ in range(cfg.refine_steps):
+            with torch.enable_grad():
+                d = delta.clone().requires_grad_(True)
+                g = torch.cat(
+                    [g0[:, :3] + d[:, :3], g0[:, 3:7], g0[:, 7:8] + d[:, 3:], g0[:, 8:]], 1
+                )
+                loss = -torch.nn.functional.logsigmoid(self.ncd(fields, g)).sum()
+                (grad,) = torch.autograd.grad(loss, d)
+            step = grad / grad.norm(dim=1, keepdim=True).clamp(min=1e-12)
+            delta = delta - cfg.refine_step * step
+            shift = delta.norm(dim=1, keepdim=True)
+            delta = delta * (cfg.refine_max_shift / shift.clamp(min=cfg.refine_max_shift))
+        g = torch.cat(
+            [g0[:, :3] + delta[:, :3], g0[:, 3:7], g0[:, 7:8] + delta[:, 3:], g0[:, 8:]], 1
+        )
+        g[:, 7] = g[:, 7].clamp(0.0, MAX_WIDTH)
+        out = grasps.clone()
+        out[top] = g
+        return out, torch.sigmoid(self.ncd(fields, out))
 
 
 def save_model(path: str | Path, model: NCDGraspNet, meta: dict[str, Any] | None = None) -> None:
