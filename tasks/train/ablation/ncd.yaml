@@ -1,0 +1,10 @@
+# Ablation (paper Table II): + NCD (L_collision), no regularizers.
+# Same data, seed and schedule as tasks/train/ncd.yaml (the full method, + L_reg), fewer epochs.
+data: ../../../data/real_robot_table
+out: ../../../runs/ablation/ncd
+epochs: 8
+lr: 0.001
+val_scenes: 8
+seed: 0
+loss:
+  use_regularizers: false

@@ -1,0 +1,12 @@
+# Ablation (paper Table II): + NCD + L_ffc only.
+# Same data, seed and schedule as tasks/train/ncd.yaml (the full method, + L_reg), fewer epochs.
+data: ../../../data/real_robot_table
+out: ../../../runs/ablation/ncd_ffc
+epochs: 8
+lr: 0.001
+val_scenes: 8
+seed: 0
+loss:
+  regularizers:
+    use_sym: false
+    use_sa: false
