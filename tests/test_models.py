@@ -251,12 +251,17 @@ def test_ncd_separates_grasps_through_and_around_an_isolated_box() -> None:
     table = table[(np.abs(table[:, 0]) > 0.035) | (np.abs(table[:, 1]) > 0.035)]
     cloud = np.concatenate([pts[keep], table]).astype(np.float32)
     normals = np.concatenate([nrm[keep], np.tile([0.0, 0.0, 1.0], (len(table), 1))])
+    # closing axis along a face normal (phi = 0 or pi/2), fingers 1-2 cm outside the faces
     free = GraspBatch.from_array(
-        [[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, 0.08, 0.02] for a in (0.0, 0.5, 1.0, 1.57)]
+        [
+            [0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, w, 0.02]
+            for a in (0.0, 1.5708)
+            for w in (0.08, 0.075)
+        ]
     )
-    # same approach, fingers 1.5 cm inside the box (width 3 cm < 6 cm): through it
+    # same approach, fingers 1-1.5 cm inside the box (width 3-4 cm < 6 cm): through it
     through = GraspBatch.from_array(
-        [[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, 0.03, 0.02] for a in (0.0, 0.5, 1.0, 1.57)]
+        [[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, a, w, 0.02] for a in (0.0, 1.5708) for w in (0.03, 0.04)]
     )
     grasps = GraspBatch.concatenate([free, through])
     exact = grasp_collides(cloud, grasps)

@@ -78,7 +78,7 @@ def score_maps(model: NCDGraspNet, arrays: dict[str, np.ndarray], path: Path) ->
         ax.set_yticks([])
         fig.colorbar(sc, ax=ax, fraction=0.046)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return {"candidates": len(c), "mean_f": float(np.mean(r.f)) if len(c) else float("nan")}
 
@@ -118,7 +118,7 @@ def collision_panels(
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return stats
 
@@ -165,7 +165,7 @@ def collision_rate_figure(report_path: Path, path: Path) -> dict[str, dict[str, 
             ax.text(i, v, f"{v:.2f}" if v < 10 else f"{v:.0f}", ha="center", va="bottom")
         ax.tick_params(axis="x", rotation=30)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return {
         n: {"collisions_per_attempt": a, "collision_attempt_rate": b / 100}

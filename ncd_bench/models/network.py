@@ -244,6 +244,11 @@ class NCDGraspNet(nn.Module):
         score, width, offset = self.heads.operation(local, seed_feat[seed_rep])
         g = self.heads.grasps(seeds[seed_rep], approach, width.clamp(0.0, MAX_WIDTH), offset)
         flat_s = score.reshape(len(seed_rep), -1)
+        # An opening beyond the stroke is no grasp the 2F-85 can make (the labels never hold
+        # one): the net extrapolates there, for objects wider than the gripper.
+        flat_s = torch.where(
+            width.reshape(len(seed_rep), -1) > MAX_WIDTH, torch.full_like(flat_s, -1.0), flat_s
+        )
         b = min(cfg.bins_per_view, flat_s.shape[1])
         top_s, top_b = torch.topk(flat_s, b, dim=1)
         cand_g = torch.gather(
