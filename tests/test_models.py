@@ -334,3 +334,15 @@ def test_untrained_model_still_plans_and_refine_raises_f(shard: dict[str, np.nda
     )
     top = np.argsort(-(r.s_grasp * r.f))[:8]
     assert np.all(r2.f[top] >= r.f[top] - 1e-3)
+
+
+def test_loss_skips_points_without_a_normal(shard: dict[str, np.ndarray]) -> None:
+    arrays = dict(shard)
+    arrays["normals"] = shard["normals"].copy()
+    arrays["normals"][::50] = 0.0  # degenerate normals, as a fused cloud can have
+    model = NCDGraspNet()
+    cfg = replace(SMALL_LOSS, num_points=len(arrays["points"]))
+    out = scene_loss(
+        model, arrays, SceneTargets(arrays, model.cfg.detector), cfg, np.random.default_rng(0)
+    )
+    assert torch.isfinite(out["total"])

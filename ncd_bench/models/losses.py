@@ -102,8 +102,10 @@ def scene_loss(
         rng: draws the points, seeds, teacher views and NCD pairs of this step.
         device: where to compute.
     """
-    n_all = len(arrays["points"])
-    keep = np.sort(rng.choice(n_all, min(cfg.num_points, n_all), replace=False))
+    # Points of the fused cloud whose normal is degenerate (zero TSDF gradient, rare) carry no
+    # surface information and would break the regularizers' SDF: never drawn.
+    usable = np.flatnonzero(np.linalg.norm(arrays["normals"], axis=1) > 0.5)
+    keep = np.sort(rng.choice(usable, min(cfg.num_points, len(usable)), replace=False))
     pts_np = arrays["points"][keep].astype(np.float32)
     nrm_np = arrays["normals"][keep].astype(np.float32)
     pts = torch.from_numpy(pts_np).to(device)
