@@ -26,7 +26,7 @@ from torch import nn
 
 from ncd_bench.grasp import rotations_torch
 from ncd_bench.gripper import MAX_WIDTH
-from ncd_bench.labels import fibonacci_views
+from ncd_bench.labels import LabelConfig, fibonacci_views
 from ncd_bench.models.backbone import GridSpec, sample_field
 
 __all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]
@@ -51,9 +51,10 @@ class DetectorConfig:
         local_channels: Channels of the cylinder PointNet's output.
     """
 
-    num_views: int = 300
-    num_angles: int = 12
-    depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
+    # the labels' grid (one source: LabelConfig)
+    num_views: int = LabelConfig.num_views
+    num_angles: int = LabelConfig.num_angles
+    depths: tuple[float, ...] = LabelConfig.depths
     point_channels: int = 64
     cylinder_radius: float = 0.05
     cylinder_height: tuple[float, float] = (0.02, 0.04)

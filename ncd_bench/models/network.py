@@ -32,6 +32,7 @@ from ncd_bench.config import from_dict
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.labels import LabelConfig
 from ncd_bench.models.backbone import GridSpec, VoxelUNet, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
 from ncd_bench.models.ncd import NeuralCollisionDetector
@@ -82,8 +83,9 @@ class InferenceConfig:
     min_candidates: int = 128
     views_per_seed: int = 1
     bins_per_view: int = 4
-    max_approach_z: float = 0.5
-    max_view_angle: float = math.radians(60.0)
+    # the labels' admissible views (one source: LabelConfig)
+    max_approach_z: float = LabelConfig.max_approach_z
+    max_view_angle: float = LabelConfig.max_view_angle
     nms_translation: float = 0.03
     nms_rotation_deg: float = 30.0
     refine_steps: int = 0
