@@ -140,7 +140,7 @@ def test_loss_terms_are_finite_and_switchable(shard: dict[str, np.ndarray]) -> N
     out = scene_loss(model, shard, tg, SMALL_LOSS, np.random.default_rng(0))
     for key in ("total", "grasp", "collision", "reg", "ffc", "sym", "sa"):
         assert torch.isfinite(out[key]), key
-    assert float(out["grasp"]) > 0 and float(out["collision"]) > 0
+    assert float(out["grasp"].detach()) > 0 and float(out["collision"].detach()) > 0
     off = replace(SMALL_LOSS, use_collision=False, use_regularizers=False)
     out_off = scene_loss(model, shard, tg, off, np.random.default_rng(0))
     assert float(out_off["collision"]) == 0 and float(out_off["reg"]) == 0
