@@ -38,7 +38,8 @@ def _scene_ap(
         k = metrics.k_for(len(names), mode)
         per_split: dict[str, metrics.APResult] = {}
         for split in ["all", *sorted(splits)] if len(splits) > 1 else sorted(splits):
-            ranked = metrics.rank_for_ap(grasps, len(grasps))  # NMS over everything, best first
+            # NMS over everything, best first (no prediction: nothing to rank, AP 0)
+            ranked = metrics.rank_for_ap(grasps, max(len(grasps), 1))
             if len(ranked):
                 ev = evaluate_grasps(ranked, geometry, cfg)
                 on_split = np.array(

@@ -42,3 +42,20 @@ def test_oracle_grasps_are_ground_truth_good() -> None:
     grasps = make_policy("oracle").plan(obs, PlanContext(rng=np.random.default_rng(1), scene=scene))
     assert len(grasps) > 0
     assert np.all(np.diff(grasps.scores) <= 0)  # ranked best first
+
+
+def test_a_scene_without_predictions_scores_zero() -> None:
+    from ncd_bench.config import load_task
+    from ncd_bench.evaluation import _scene_ap
+    from ncd_bench.grasp import GraspBatch
+    from ncd_bench.labels import LabelConfig, SceneGeometry
+    from ncd_bench.scene import generate_scene
+
+    task = load_task("smoke")
+    scene = generate_scene(task, 0)
+    names = [o.name for o in scene.objects]
+    empty = GraspBatch.from_array(np.zeros((0, 9)))
+    out = _scene_ap(empty, SceneGeometry.from_scene(scene), names, task, LabelConfig())
+    for per_split in out.values():
+        for res in per_split.values():
+            assert res.ap == 0.0
