@@ -16,6 +16,21 @@ from ncd_bench import robot as robot_lib  # noqa: E402
 from ncd_bench.config import RobotConfig  # noqa: E402
 from ncd_bench.gripper import MAX_WIDTH  # noqa: E402
 
+
+def light_datagen_config():
+    """Datagen settings light enough for tests: the logic, not the density."""
+    from ncd_bench.datagen import DatagenConfig
+    from ncd_bench.labels import LabelConfig
+
+    return DatagenConfig(
+        ncd_pairs=2000,
+        max_points=8000,
+        labels=LabelConfig(point_spacing=0.012, views_per_point=3),
+        ncd_round=20_000,
+        ncd_max_candidates=120_000,
+    )
+
+
 #: The third-party assets beside the repository (present in CI and on developer machines).
 SHARED_ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
 

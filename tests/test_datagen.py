@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from conftest import light_datagen_config
 
 from ncd_bench.collision import grasp_collides
 from ncd_bench.config import TaskConfig, load_task
@@ -34,20 +35,14 @@ from ncd_bench.datagen import (
 )
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
-from ncd_bench.labels import LabelConfig, SceneGeometry, label_scene
+from ncd_bench.labels import SceneGeometry, label_scene
 from ncd_bench.scene import generate_scene
 
 #: Procedural objects that need no convex decomposition (cheap on a cold asset cache).
 NAMES = ("ball_tennis", "box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
 NOVEL = ("ball_tennis", "marker")
 #: Light settings: the tests need the logic, not the density.
-CFG = DatagenConfig(
-    ncd_pairs=2000,
-    max_points=8000,
-    labels=LabelConfig(point_spacing=0.012, views_per_point=3),
-    ncd_round=20_000,
-    ncd_max_candidates=120_000,
-)
+CFG = light_datagen_config()
 
 
 @pytest.fixture(scope="module")

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from conftest import light_datagen_config
 
 from ncd_bench.config import ConfigError, load_task
-from ncd_bench.datagen import DatagenConfig, generate_dataset, load_shard
+from ncd_bench.datagen import generate_dataset, load_shard
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import FINGER_WIDTH
-from ncd_bench.labels import LabelConfig
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import farthest_point_sampling
 from ncd_bench.models.losses import LossConfig, scene_loss
@@ -28,13 +28,7 @@ from ncd_bench.models.targets import SceneTargets, label_quality
 from ncd_bench.models.train import load_train_config, train
 
 NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
-CFG = DatagenConfig(
-    ncd_pairs=2000,
-    max_points=8000,
-    labels=LabelConfig(point_spacing=0.012, views_per_point=3),
-    ncd_round=20_000,
-    ncd_max_candidates=120_000,
-)
+CFG = light_datagen_config()
 SMALL_LOSS = LossConfig(num_points=4096, num_seeds=64, ncd_pairs=512, reg_seeds=16)
 
 needs_weights = pytest.mark.skipif(
