@@ -8,14 +8,12 @@ cloud. For reference the same metrics are given for the exact check run on the *
 Positive class = *collides*. Metrics per split and per pair kind (surface grasps, near-misses):
 accuracy, balanced accuracy, precision, recall, AUROC.
 
-:func:`time_ncd`: seconds of the scene latent (once per scene) and of ``f`` for M grasps,
-against the exact check for the same grasps on the same observed cloud.
+Speed (NCD against the exact check, full planning) is measured by ``bench/bench_ncd.py``.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,7 +28,7 @@ from ncd_bench.datagen import load_shard
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import NCDGraspNet
 
-__all__ = ["binary_metrics", "evaluate_ncd", "ncd_probabilities", "time_ncd"]
+__all__ = ["binary_metrics", "evaluate_ncd", "ncd_probabilities"]
 
 
 def binary_metrics(
@@ -153,36 +151,3 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
         "NCD and the exact check on the observed cloud both see only the fused camera cloud."
     )
     return "\n".join(lines) + "\n"
-
-
-@torch.no_grad()
-def time_ncd(
-    model: NCDGraspNet,
-    points: np.ndarray,
-    normals: np.ndarray,
-    grasps: GraspBatch,
-    repeats: int = 3,
-) -> dict[str, float]:
-    """Median seconds: the scene latent (``fields``), ``f`` for the grasps, the exact check."""
-    p = torch.from_numpy(np.asarray(points, dtype=np.float32))
-    n = torch.from_numpy(np.asarray(normals, dtype=np.float32))
-    g = torch.from_numpy(grasps.to_array().astype(np.float32))
-    pts64 = np.asarray(points, dtype=np.float64)
-    t_z, t_f, t_exact = [], [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fields = model.fields(p, n)
-        t1 = time.perf_counter()
-        for i in range(0, len(g), 8192):
-            model.ncd(fields, g[i : i + 8192])
-        t2 = time.perf_counter()
-        grasp_collides(pts64, grasps)
-        t3 = time.perf_counter()
-        t_z.append(t1 - t0)
-        t_f.append(t2 - t1)
-        t_exact.append(t3 - t2)
-    return {
-        "latent_s": float(np.median(t_z)),
-        "ncd_s": float(np.median(t_f)),
-        "exact_s": float(np.median(t_exact)),
-    }

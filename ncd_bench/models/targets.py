@@ -31,15 +31,15 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from ncd_bench.labels import fibonacci_views
+from ncd_bench.labels import LabelConfig, fibonacci_views
 from ncd_bench.models.detector import DetectorConfig, view_index
 
 __all__ = ["GRASPNESS_SCALE", "SceneTargets", "SeedTargets", "label_quality"]
 
 #: Graspness values of the data rarely exceed this; targets are ``min(g / scale, 1)``.
 GRASPNESS_SCALE = 0.2
-#: Largest friction level of the labels (quality 1/6 there).
-_MU_MAX = 1.2
+#: Largest friction level of the labels (quality 1/6 there); one source: LabelConfig.
+_MU_MAX = LabelConfig.mu_levels[-1]
 
 
 def label_quality(
