@@ -19,10 +19,17 @@ from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import FINGER_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
-from ncd_bench.models.detector import farthest_point_sampling
+from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
 from ncd_bench.models.losses import LossConfig, scene_loss
 from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
-from ncd_bench.models.network import ModelConfig, NCDGraspNet, config_hash, load_model, save_model
+from ncd_bench.models.network import (
+    ModelConfig,
+    NCDGraspNet,
+    _dict_hash,
+    config_hash,
+    load_model,
+    save_model,
+)
 from ncd_bench.models.policy import SHIPPED_WEIGHTS
 from ncd_bench.models.targets import SceneTargets, label_quality
 from ncd_bench.models.train import load_train_config, train
@@ -209,6 +216,55 @@ def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
         load_model(path)
     with pytest.raises(NcdBenchError, match="not found"):
         load_model(tmp_path / "missing.pt")
+
+
+def _grouped_points(sampling: str) -> torch.Tensor:
+    """Grasp-frame points a cylinder at the centre of a dense 20 x 20 cm plate groups."""
+    xs = torch.linspace(-0.1, 0.1, 101)
+    plate = torch.stack(torch.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)
+    points = torch.cat([plate, torch.zeros(len(plate), 1)], 1)
+    normals = torch.tensor([[0.0, 0.0, 1.0]]).expand_as(points).contiguous()
+    heads = GraspHeads(DetectorConfig(cylinder_sampling=sampling), GridSpec(), 8)
+    captured: list[torch.Tensor] = []
+    heads.local_mlp.register_forward_hook(lambda m, inp, out: captured.append(inp[0]))
+    seed = torch.zeros(1, 3)
+    heads.group(points, normals, seed, torch.tensor([[0.0, 0.0, -1.0]]))
+    return captured[0][0, :, :3] * heads.cfg.cylinder_radius
+
+
+def test_cylinder_grouping_spans_the_stroke() -> None:
+    r = DetectorConfig().cylinder_radius
+    uniform = _grouped_points("uniform")
+    radial = uniform[:, 1:].norm(dim=1)
+    assert bool((radial <= r + 1e-6).all())  # every pick inside the cylinder
+    # a uniform subset reaches the rim (the gripper's half-stroke is 4.25 cm) ...
+    assert float(radial.max()) > 0.8 * r
+    assert torch.equal(uniform, _grouped_points("uniform"))  # the same on every call
+    # ... the nearest neighbours only the seed's surroundings
+    nearest = _grouped_points("nearest")[:, 1:].norm(dim=1)
+    assert float(nearest.max()) < 0.5 * r
+
+
+def test_unknown_cylinder_sampling_is_rejected() -> None:
+    with pytest.raises(ConfigError, match="cylinder_sampling"):
+        DetectorConfig(cylinder_sampling="random")
+
+
+def test_format1_weights_load_with_nearest_grouping(tmp_path: Path) -> None:
+    # The first weight files had no cylinder_sampling: they grouped nearest points.
+    model = NCDGraspNet(ModelConfig(detector=DetectorConfig(cylinder_sampling="nearest")))
+    path = tmp_path / "v1.pt"
+    save_model(path, model)
+    blob = torch.load(path, weights_only=True)
+    del blob["config"]["detector"]["cylinder_sampling"]
+    blob["format"], blob["config_hash"] = 1, _dict_hash(blob["config"])
+    torch.save(blob, path)
+    loaded, _ = load_model(path)
+    assert loaded.cfg.detector.cylinder_sampling == "nearest"
+    blob["format"] = 99
+    torch.save(blob, path)
+    with pytest.raises(NcdBenchError, match="weight format 99"):
+        load_model(path)
 
 
 # --- shipped weights -------------------------------------------------------------------------

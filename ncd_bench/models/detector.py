@@ -9,7 +9,10 @@ From the backbone's feature fields to grasps, in four steps:
    :func:`ncd_bench.labels.fibonacci_views`; the approach is minus the view direction).
 4. **Cylinder grouping + operation head**: for a seed and a view, the cloud points in a cylinder
    along the approach (radius 5 cm, 2 cm above to 4 cm below the seed, GSNet's sizes) in the
-   view's frame go through a small PointNet; the local feature, fused with the seed's backbone
+   view's frame go through a small PointNet. The grouped points are a uniform random subset of
+   the cylinder (GSNet's cylinder query), not the seed's nearest neighbours: 64 nearest points
+   of an 8k-point cloud span only ~2.5 cm, less than the gripper's stroke, so the head could not
+   see an object's far side; the local feature, fused with the seed's backbone
    feature, gives for each of 12 in-plane angles x 4 depths the grasp score ``s_grasp``, the
    width ``w`` and the offset ``t`` of the grasp centre below the seed along the approach
    (``x = seed + t v``; the labels' centre lies on that axis, see ``label_grasp_points``).
@@ -24,12 +27,18 @@ import numpy as np
 import torch
 from torch import nn
 
+from ncd_bench.exceptions import ConfigError
 from ncd_bench.grasp import rotations_torch
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.labels import LabelConfig, fibonacci_views
 from ncd_bench.models.backbone import GridSpec, sample_field
 
 __all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]
+
+#: Ways to pick the grouped points of a cylinder (:class:`DetectorConfig`).
+CYLINDER_SAMPLING = ("uniform", "nearest")
+#: Seed of the fixed per-point keys that pick a cylinder's uniform subset (deterministic).
+_GROUPING_SEED = 0
 
 #: Scale of the offset t and the width w in the network's outputs [m] (outputs in ~[0, 1]).
 OFFSET_SCALE = 0.05
@@ -47,7 +56,10 @@ class DetectorConfig:
         point_channels: Channels of the per-point feature.
         cylinder_radius: Radius of the grouping cylinder [m].
         cylinder_height: ``(above, below)`` the seed along the approach [m].
-        cylinder_samples: Neighbours grouped per cylinder.
+        cylinder_samples: Points grouped per cylinder.
+        cylinder_sampling: ``uniform``: a fixed pseudo-random subset of the points inside the
+            cylinder (GSNet); ``nearest``: the seed's nearest points that lie inside (the first
+            weights' grouping, kept so that format-1 weight files load and behave as trained).
         local_channels: Channels of the cylinder PointNet's output.
     """
 
@@ -58,8 +70,16 @@ class DetectorConfig:
     point_channels: int = 64
     cylinder_radius: float = 0.05
     cylinder_height: tuple[float, float] = (0.02, 0.04)
-    cylinder_samples: int = 48
+    cylinder_samples: int = 64
+    cylinder_sampling: str = "uniform"
     local_channels: int = 128
+
+    def __post_init__(self) -> None:
+        if self.cylinder_sampling not in CYLINDER_SAMPLING:
+            raise ConfigError(
+                f"detector.cylinder_sampling: {self.cylinder_sampling!r} is not one of "
+                f"{', '.join(CYLINDER_SAMPLING)}"
+            )
 
     @property
     def num_bins(self) -> int:
@@ -156,20 +176,25 @@ class GraspHeads(nn.Module):
         cfg = self.cfg
         rot = rotations_torch(approach, torch.zeros_like(approach[:, 0]))  # (S, 3, 3)
         above, below = cfg.cylinder_height
-        reach = math.hypot(cfg.cylinder_radius, max(above, below))
         k = min(cfg.cylinder_samples, points.shape[0])
         with torch.no_grad():
-            dist = torch.cdist(seeds, points)  # (S, N)
-            near_d, near = torch.topk(dist, k, dim=1, largest=False)
+            if cfg.cylinder_sampling == "uniform":
+                # Every point gets one fixed pseudo-random key; each cylinder keeps the k inside
+                # points with the smallest keys: a uniform subset, the same on every call.
+                rel_all = points[None, :, :] - seeds[:, None, :]  # (S, N, 3)
+                loc_all = torch.einsum("sji,snj->sni", rot, rel_all)
+                inside_all = _in_cylinder(loc_all, cfg.cylinder_radius, above, below)
+                gen = torch.Generator().manual_seed(_GROUPING_SEED)
+                keys = torch.rand(points.shape[0], generator=gen, dtype=points.dtype)
+                rank = torch.where(inside_all, keys[None, :], torch.full_like(loc_all[..., 0], 2.0))
+                near = torch.topk(rank, k, dim=1, largest=False).indices
+            else:
+                near = torch.topk(torch.cdist(seeds, points), k, dim=1, largest=False).indices
         rel = points[near] - seeds[:, None, :]  # (S, k, 3)
         local = torch.einsum("sji,skj->ski", rot, rel)  # grasp frame, x along the approach
         n_local = torch.einsum("sji,skj->ski", rot, normals[near])
-        inside = (
-            (near_d <= reach)
-            & (local[..., 0] >= -above)
-            & (local[..., 0] <= below)
-            & (local[..., 1:].norm(dim=-1) <= cfg.cylinder_radius)
-        )
+        # fewer than k points inside: the picks past them lie outside and are masked
+        inside = _in_cylinder(local, cfg.cylinder_radius, above, below)
         feats = self.local_mlp(torch.cat([local / cfg.cylinder_radius, n_local], dim=-1))
         # ReLU features are >= 0: zeroing the outside points keeps them out of the max.
         feats = feats * inside[..., None].to(feats.dtype)
@@ -198,6 +223,12 @@ class GraspHeads(nn.Module):
         phi = self.angles.to(x.dtype)[None, :, None].expand(s, a, d)
         depth = self.depths.to(x.dtype)[None, None, :].expand(s, a, d)
         return torch.cat([x, v, phi[..., None], widths[..., None], depth[..., None]], dim=-1)
+
+
+def _in_cylinder(local: torch.Tensor, radius: float, above: float, below: float) -> torch.Tensor:
+    """Which grasp-frame points ``(..., 3)`` lie in the grouping cylinder (x along the approach)."""
+    x = local[..., 0]
+    return (x >= -above) & (x <= below) & (local[..., 1:].norm(dim=-1) <= radius)
 
 
 def view_index(views: np.ndarray, approach: np.ndarray) -> np.ndarray:

@@ -47,8 +47,10 @@ __all__ = [
     "save_model",
 ]
 
-#: Version of the weight-file layout.
-WEIGHTS_FORMAT = 1
+#: Version of the weight-file layout. 2: the detector config names its cylinder sampling;
+#: format-1 files (which grouped each seed's nearest points) load with ``nearest``.
+WEIGHTS_FORMAT = 2
+_FORMAT1_DETECTOR = {"cylinder_sampling": "nearest"}
 
 
 @dataclass(frozen=True)
@@ -128,8 +130,11 @@ class ModelConfig:
 
 def config_hash(cfg: ModelConfig) -> str:
     """SHA-256 (16 hex digits) of the config's canonical JSON."""
-    blob = json.dumps(cfg.to_dict(), sort_keys=True).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
+    return _dict_hash(cfg.to_dict())
+
+
+def _dict_hash(data: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -359,16 +364,19 @@ def load_model(
     if not path.is_file():
         raise NcdBenchError(f"model weights not found: {path} (run `make train` to make them)")
     blob = torch.load(path, map_location=device, weights_only=True)
-    if blob.get("format") != WEIGHTS_FORMAT:
-        raise NcdBenchError(
-            f"{path}: weight format {blob.get('format')}, expected {WEIGHTS_FORMAT}"
-        )
-    cfg = ModelConfig.from_dict(blob["config"])
-    got = config_hash(cfg)
+    fmt = blob.get("format")
+    if fmt not in (1, WEIGHTS_FORMAT):
+        raise NcdBenchError(f"{path}: weight format {fmt}, expected {WEIGHTS_FORMAT} (or 1)")
+    stored = blob["config"]
+    got = _dict_hash(stored)
     if got != blob.get("config_hash"):
         raise NcdBenchError(
             f"{path}: config hash {blob.get('config_hash')} does not match its config ({got})"
         )
+    if fmt == 1:
+        stored = {**stored, "detector": {**_FORMAT1_DETECTOR, **stored["detector"]}}
+    cfg = ModelConfig.from_dict(stored)
+    got = config_hash(cfg)
     if expected is not None and config_hash(expected) != got:
         raise NcdBenchError(
             f"{path}: weights were trained with model config {got}, but config "
