@@ -38,6 +38,7 @@ from ncd_bench import metrics
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome, execute_grasp
+from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.perception import Camera
 from ncd_bench.policies import PlanContext, make_policy
@@ -80,6 +81,7 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
     names = {o.body: o.name for o in scene.objects}
     records: list[Record] = []
     failures_in_row = 0
+    failed: list[GraspBatch] = []  # executed grasps that lifted nothing, for PlanContext
     with Camera(scene, backend=job.backend, rgb=False) as camera:
         for attempt in range(task.protocol.attempts_per_scene):
             left = objects_on_table(scene)
@@ -88,7 +90,11 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
             t0 = time.perf_counter()
             obs = camera.capture(np.random.default_rng([seed, attempt, 0]))
             t1 = time.perf_counter()
-            context = PlanContext(rng=np.random.default_rng([seed, attempt, 1]), scene=scene)
+            context = PlanContext(
+                rng=np.random.default_rng([seed, attempt, 1]),
+                scene=scene,
+                failed=GraspBatch.concatenate(failed),
+            )
             grasps = policy.plan(obs, context)
             t2 = time.perf_counter()
             recorder = VideoRecorder(scene.model) if job.video_dir is not None else None
@@ -122,6 +128,8 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
             }
             if result.success and result.grasped_object is not None:
                 scene.remove_object(result.grasped_object)
+            elif chosen is not None:
+                failed.append(grasps[chosen])
             # Back to the start pose with the fingers open, as the real robot does between tries.
             scene.robot.set_configuration(scene.data, HOME_Q, width=MAX_WIDTH)
             record["objects_after"] = len(objects_on_table(scene))

@@ -597,13 +597,9 @@ class GraspBatch:
             < translation_thresh
         ]  # query_pairs uses <=
         r = self.rotations()
-        ri, rj = r[pairs[:, 0]], r[pairs[:, 1]]
-        dots = np.einsum("pkc,pkc->pc", ri, rj)  # per-axis cosines x.x, y.y, z.z
-        trace = dots.sum(axis=1)
-        if symmetric:
-            trace = np.maximum(trace, dots[:, 0] - dots[:, 1] - dots[:, 2])
-        cos_thresh = np.cos(np.deg2rad(rotation_thresh_deg))
-        close = pairs[(trace - 1.0) / 2.0 > cos_thresh]
+        close = pairs[
+            _rotations_close(r[pairs[:, 0]], r[pairs[:, 1]], rotation_thresh_deg, symmetric)
+        ]
         # Symmetric CSR adjacency, then one greedy sweep in score order.
         src = np.concatenate([close[:, 0], close[:, 1]])
         dst = np.concatenate([close[:, 1], close[:, 0]])
@@ -626,6 +622,32 @@ class GraspBatch:
     ) -> GraspBatch:
         """Greedy non-maximum suppression; see :meth:`nms_indices`. Result is best-first."""
         return self[self.nms_indices(translation_thresh, rotation_thresh_deg, symmetric)]
+
+    def near(
+        self,
+        other: GraspBatch,
+        translation_thresh: float = 0.03,
+        rotation_thresh_deg: float = 30.0,
+        symmetric: bool = True,
+    ) -> BoolArray:
+        """``(M,)``: which grasps lie within NMS distance of some grasp of ``other`` (centres
+        closer than ``translation_thresh`` and frames closer than ``rotation_thresh_deg``, as in
+        :meth:`nms_indices`)."""
+        from scipy.spatial import cKDTree
+
+        out = np.zeros(len(self), dtype=bool)
+        if len(self) == 0 or len(other) == 0:
+            return out
+        hits = cKDTree(other.centers).query_ball_point(self.centers, translation_thresh)
+        i = np.repeat(np.arange(len(self)), [len(h) for h in hits])
+        j = np.fromiter((k for h in hits for k in h), dtype=np.int64, count=len(i))
+        keep = np.linalg.norm(self.centers[i] - other.centers[j], axis=1) < translation_thresh
+        i, j = i[keep], j[keep]
+        close = _rotations_close(
+            self.rotations()[i], other.rotations()[j], rotation_thresh_deg, symmetric
+        )
+        out[i[close]] = True
+        return out
 
     # --- I/O -------------------------------------------------------------------------------
 
@@ -690,6 +712,18 @@ class GraspBatch:
 
 
 # --- helpers ---------------------------------------------------------------------------------
+
+
+def _rotations_close(
+    ri: FloatArray, rj: FloatArray, thresh_deg: float, symmetric: bool
+) -> BoolArray:
+    """Whether paired rotations ``(P, 3, 3)`` differ by less than ``thresh_deg`` (with
+    ``symmetric``, a turn of 180 deg about the approach counts as no difference)."""
+    dots = np.einsum("pkc,pkc->pc", ri, rj)  # per-axis cosines x.x, y.y, z.z
+    trace = dots.sum(axis=1)
+    if symmetric:
+        trace = np.maximum(trace, dots[:, 0] - dots[:, 1] - dots[:, 2])
+    return (trace - 1.0) / 2.0 > np.cos(np.deg2rad(thresh_deg))
 
 
 def _per_grasp(

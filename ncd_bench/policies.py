@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Protocol, runtime_checkable
 
@@ -43,11 +43,14 @@ class PlanContext:
         rng: The policy's random generator (seeded by the runner, so runs are reproducible).
         scene: The simulated scene: privileged, for the ``oracle`` only.
         table_z: Height of the table top [m].
+        failed: The grasps this scene's earlier attempts executed without lifting anything
+            (the robot knows which of its tries failed; none before the first).
     """
 
     rng: np.random.Generator
     scene: object | None = None
     table_z: float = TABLE_TOP_Z
+    failed: GraspBatch = field(default_factory=lambda: GraspBatch.concatenate([]))
 
 
 @runtime_checkable

@@ -338,6 +338,22 @@ def test_nms_removes_near_duplicates() -> None:
     assert len(g.nms(translation_thresh=0.001)) == 5
 
 
+def test_near_finds_grasps_close_to_another_batch() -> None:
+    base = approach_angle_to_rotation([0, 0, -1.0], 0.0)
+    flip = base @ np.diag([1.0, -1.0, -1.0])
+    far_turn = Rotation.from_rotvec([0, 0, np.deg2rad(60)]).as_matrix() @ base
+    g = GraspBatch.from_rotations(
+        np.array([[0.01, 0, 0], [0.2, 0, 0], [0, 0.005, 0], [0, 0, 0.01]]),
+        np.stack([base, base, flip, far_turn]),
+        np.full(4, 0.05),
+        np.full(4, 0.02),
+    )
+    failed = GraspBatch.from_rotations(np.zeros((1, 3)), base[None], [0.05], [0.02])
+    np.testing.assert_array_equal(g.near(failed), [True, False, True, False])
+    np.testing.assert_array_equal(g.near(failed, symmetric=False), [True, False, False, False])
+    assert not g.near(GraspBatch.concatenate([])).any()
+
+
 def test_nms_many_duplicates_is_vectorized_and_consistent() -> None:
     rng = np.random.default_rng(2)
     a = random_grasps(1, seed=5).repeat(500, axis=0)

@@ -16,8 +16,8 @@ from conftest import light_datagen_config
 from ncd_bench.config import ConfigError, load_task
 from ncd_bench.datagen import generate_dataset, load_shard
 from ncd_bench.exceptions import NcdBenchError
-from ncd_bench.grasp import GraspBatch
-from ncd_bench.gripper import FINGER_WIDTH
+from ncd_bench.grasp import GraspBatch, rotations_torch
+from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
 from ncd_bench.models.losses import LossConfig, scene_loss
@@ -225,11 +225,10 @@ def _grouped_points(sampling: str) -> torch.Tensor:
     points = torch.cat([plate, torch.zeros(len(plate), 1)], 1)
     normals = torch.tensor([[0.0, 0.0, 1.0]]).expand_as(points).contiguous()
     heads = GraspHeads(DetectorConfig(cylinder_sampling=sampling), GridSpec(), 8)
-    captured: list[torch.Tensor] = []
-    heads.local_mlp.register_forward_hook(lambda m, inp, out: captured.append(inp[0]))
-    seed = torch.zeros(1, 3)
-    heads.group(points, normals, seed, torch.tensor([[0.0, 0.0, -1.0]]))
-    return captured[0][0, :, :3] * heads.cfg.cylinder_radius
+    rot = rotations_torch(torch.tensor([[0.0, 0.0, -1.0]]), torch.zeros(1))
+    local, _, inside = heads._cylinder(points, normals, torch.zeros(1, 3), rot)
+    assert bool(inside.all())
+    return local[0] * heads.cfg.cylinder_radius
 
 
 def test_cylinder_grouping_spans_the_stroke() -> None:
@@ -243,6 +242,54 @@ def test_cylinder_grouping_spans_the_stroke() -> None:
     # ... the nearest neighbours only the seed's surroundings
     nearest = _grouped_points("nearest")[:, 1:].norm(dim=1)
     assert float(nearest.max()) < 0.5 * r
+
+
+def test_angle_frames_turn_the_scores_with_the_object() -> None:
+    # A bar along world x, seen from straight above: turning the bar by one angle step about
+    # the approach shifts the per-angle outputs by one angle (weights shared across angles).
+    torch.manual_seed(0)
+    cfg = DetectorConfig()
+    heads = GraspHeads(cfg, GridSpec(), 8)
+    step = math.pi / cfg.num_angles
+    t = torch.linspace(-0.04, 0.04, 41)
+
+    def scores(yaw: float) -> torch.Tensor:
+        bar = torch.stack([t * math.cos(yaw), t * math.sin(yaw), torch.zeros_like(t)], 1)
+        normals = torch.tensor([[0.0, 0.0, 1.0]]).expand_as(bar).contiguous()
+        s, _, _ = heads.operate(
+            bar, normals, torch.zeros(1, 3), torch.tensor([[0.0, 0.0, -1.0]]), torch.zeros(1, 64)
+        )
+        return s[0]
+
+    with torch.no_grad():
+        base, turned = scores(0.3), scores(0.3 + step)
+    # Seen along the approach (-z) the bar turned by +step about world z looks turned by
+    # -step: the frame of angle a sees it as the frame of angle a + 1 saw the original.
+    assert torch.allclose(turned[:-1], base[1:], atol=1e-5)
+    assert not torch.allclose(base[0], base[3], atol=1e-3)  # angles are told apart
+
+
+def test_folded_angle_frames_match_explicitly_turned_points() -> None:
+    torch.manual_seed(1)
+    cfg = DetectorConfig()
+    heads = GraspHeads(cfg, GridSpec(), 8)
+    points = torch.rand(600, 3) * 0.1 - 0.05
+    normals = torch.nn.functional.normalize(torch.randn(600, 3), dim=1)
+    seeds = points[:5]
+    approach = torch.nn.functional.normalize(torch.randn(5, 3) - torch.tensor([0, 0, 2.0]), dim=1)
+    feats = torch.randn(5, cfg.point_channels)
+    with torch.no_grad():
+        s, w, t = heads.operate(points, normals, seeds, approach, feats)
+        # the reference: every angle's frame built explicitly, the cylinder grouped in it
+        for a, phi in enumerate(heads.angles):
+            rot = rotations_torch(approach, phi.expand(5))
+            local, n_local, inside = heads._cylinder(points, normals, seeds, rot)
+            f = heads.local_mlp(torch.cat([local, n_local], dim=-1))
+            f = (f * inside[..., None]).max(dim=1).values
+            up = rot[:, 2, :]
+            out = heads.op_head(torch.cat([f, feats, up], dim=-1)).view(5, 3, -1)
+            assert torch.allclose(s[:, a], out[:, 0], atol=1e-4)
+            assert torch.allclose(w[:, a], out[:, 1] * MAX_WIDTH, atol=1e-4)
 
 
 def test_unknown_cylinder_sampling_is_rejected() -> None:
@@ -353,6 +400,26 @@ def test_learned_policies_run_through_the_runner_and_the_env(tmp_path: Path) -> 
     obs, reward, terminated, truncated, info = env.step(grasps.to_array()[0].astype(np.float32))
     assert "outcome" in info
     env.close()
+
+
+@needs_weights
+def test_learned_policy_does_not_repeat_a_failed_grasp(shard: dict[str, np.ndarray]) -> None:
+    from types import SimpleNamespace
+
+    from ncd_bench.fusion import PointCloud
+    from ncd_bench.models.policy import LearnedPolicy
+    from ncd_bench.policies import PlanContext
+
+    # the policy reads only the observation's fused cloud
+    obs = SimpleNamespace(cloud=PointCloud(shard["points"], shard["normals"]))
+    policy = LearnedPolicy(name="ncd")
+    first = policy.plan(obs, PlanContext(rng=np.random.default_rng(0)))
+    again = policy.plan(obs, PlanContext(rng=np.random.default_rng(0), failed=first[:1]))
+    assert len(again) < len(first)
+    assert not again.near(first[:1]).any()  # the failed grasp and its neighbours are gone
+    # nothing else left: the full ranking rather than no grasp
+    blocked = policy.plan(obs, PlanContext(rng=np.random.default_rng(0), failed=first))
+    assert len(blocked) == len(first)
 
 
 def test_policy_names_with_weights(tmp_path: Path) -> None:

@@ -60,6 +60,10 @@ class DetectorConfig:
         cylinder_sampling: ``uniform``: a fixed pseudo-random subset of the points inside the
             cylinder (GSNet); ``nearest``: the seed's nearest points that lie inside (the first
             weights' grouping, kept so that format-1 weight files load and behave as trained).
+        angle_frames: Run the operation head once per in-plane angle, on the cylinder seen in
+            that angle's gripper frame (closing axis = local y), with weights shared across
+            angles; each pass gives the angle's 4 depths. False: one pass over the
+            ``phi = 0`` frame gives all 12 x 4 bins (the first weights, format 1).
         local_channels: Channels of the cylinder PointNet's output.
     """
 
@@ -72,6 +76,7 @@ class DetectorConfig:
     cylinder_height: tuple[float, float] = (0.02, 0.04)
     cylinder_samples: int = 64
     cylinder_sampling: str = "uniform"
+    angle_frames: bool = True
     local_channels: int = 128
 
     def __post_init__(self) -> None:
@@ -126,7 +131,11 @@ class GraspHeads(nn.Module):
         self.point_head = mlp((c, 32, 2))  # objectness logit, graspness
         self.view_head = mlp((c, 128, cfg.num_views))
         self.local_mlp = mlp((6, 64, cfg.local_channels), last_relu=True)
-        self.op_head = mlp((cfg.local_channels + c, 256, 256, 3 * cfg.num_bins))
+        if cfg.angle_frames:
+            # + the world's up axis in the angle's frame: the table's side of the gripper
+            self.op_head = mlp((cfg.local_channels + c + 3, 256, 256, 3 * len(cfg.depths)))
+        else:
+            self.op_head = mlp((cfg.local_channels + c, 256, 256, 3 * cfg.num_bins))
         views = torch.as_tensor(fibonacci_views(cfg.num_views), dtype=torch.float32)
         self.register_buffer("views", views, persistent=False)
         self.register_buffer(
@@ -159,22 +168,78 @@ class GraspHeads(nn.Module):
 
     # --- cylinder grouping and operation head -----------------------------------------------
 
-    def group(
+    def operate(
         self,
         points: torch.Tensor,
         normals: torch.Tensor,
         seeds: torch.Tensor,
         approach: torch.Tensor,
-    ) -> torch.Tensor:
-        """Local PointNet features ``(S, local_channels)`` of the cylinders at the seeds.
+        seed_features: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Cylinder grouping + operation head at ``S`` seeds and their approach vectors.
 
         Args:
             points, normals: ``(N, 3)`` observed cloud.
             seeds: ``(S, 3)`` seed points.
-            approach: ``(S, 3)`` approach vectors (the cylinders' axes).
+            approach: ``(S, 3)`` unit approach vectors (the cylinders' axes).
+            seed_features: ``(S, point_channels)``.
+
+        Returns:
+            Scores, widths [m] and offsets [m], each ``(S, num_angles, num_depths)``.
         """
         cfg = self.cfg
         rot = rotations_torch(approach, torch.zeros_like(approach[:, 0]))  # (S, 3, 3)
+        local, n_local, inside = self._cylinder(points, normals, seeds, rot)
+        na, nd = cfg.num_angles, len(cfg.depths)
+        if not cfg.angle_frames:
+            feats = self.local_mlp(torch.cat([local, n_local], dim=-1))
+            # ReLU features are >= 0: zeroing the outside points keeps them out of the max.
+            feats = (feats * inside[..., None].to(feats.dtype)).max(dim=1).values
+            out = self.op_head(torch.cat([feats, seed_features], dim=1))
+            s, w, t = out.view(-1, 3, na, nd).unbind(1)
+            return s, w * WIDTH_SCALE, t * OFFSET_SCALE
+        # The frame of angle phi turns the phi = 0 frame about the approach (x): a vector's
+        # coordinates (a, b, c) there are (a, cos b + sin c, -sin b + cos c) in phi's frame.
+        # That turn is linear, so it folds into the first layer's weights, one set per angle,
+        # and the (S, k, A, 6) turned points never exist.
+        cos, sin = torch.cos(self.angles), torch.sin(self.angles)  # (A,)
+        first, _, second, _ = self.local_mlp
+        w = first.weight  # (H, 6): local xyz, normal xyz
+
+        def turned(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor) -> list[torch.Tensor]:
+            return [
+                c0.expand(na, *c0.shape),
+                cos[:, None] * c1 - sin[:, None] * c2,
+                sin[:, None] * c1 + cos[:, None] * c2,
+            ]
+
+        w_a = torch.stack(turned(*w[:, :3].T) + turned(*w[:, 3:].T), dim=-1)  # (A, H, 6)
+        # Outside picks repeat the first pick (inside whenever any point is): a repeat leaves
+        # the max alone, and no (S, k, A, C) mask is needed.
+        local = torch.where(inside[..., None], local, local[:, :1])
+        n_local = torch.where(inside[..., None], n_local, n_local[:, :1])
+        inside = inside[:, :1].expand_as(inside)
+        x = torch.cat([local, n_local], dim=-1)  # (S, k, 6)
+        h = torch.relu(torch.einsum("skf,ahf->skah", x, w_a) + first.bias)
+        feats = torch.relu(second(h))  # (S, k, A, C)
+        if not bool(inside.all()):
+            feats = feats * inside[:, :, None, None].to(feats.dtype)
+        feats = feats.max(dim=1).values  # (S, A, C)
+        # world z in each angle's frame (the inverse turn of the weights'): (S, A, 3)
+        z_a, z_b, z_c = rot[:, None, 2, :].unbind(-1)  # row 2 of R: world z in the phi = 0 frame
+        up = torch.stack([z_a.expand(-1, na), cos * z_b + sin * z_c, cos * z_c - sin * z_b], -1)
+        seed_f = seed_features[:, None, :].expand(-1, na, -1)
+        out = self.op_head(torch.cat([feats, seed_f, up], dim=-1))  # (S, A, 3 D)
+        s, w, t = out.view(-1, na, 3, nd).unbind(2)
+        return s, w * WIDTH_SCALE, t * OFFSET_SCALE
+
+    def _cylinder(
+        self, points: torch.Tensor, normals: torch.Tensor, seeds: torch.Tensor, rot: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The grouped points of each seed's cylinder in its ``phi = 0`` frame (scaled by the
+        radius), their normals there, and which picks lie inside (``(S, k, 3)`` x 2, ``(S, k)``).
+        """
+        cfg = self.cfg
         above, below = cfg.cylinder_height
         k = min(cfg.cylinder_samples, points.shape[0])
         with torch.no_grad():
@@ -195,18 +260,7 @@ class GraspHeads(nn.Module):
         n_local = torch.einsum("sji,skj->ski", rot, normals[near])
         # fewer than k points inside: the picks past them lie outside and are masked
         inside = _in_cylinder(local, cfg.cylinder_radius, above, below)
-        feats = self.local_mlp(torch.cat([local / cfg.cylinder_radius, n_local], dim=-1))
-        # ReLU features are >= 0: zeroing the outside points keeps them out of the max.
-        feats = feats * inside[..., None].to(feats.dtype)
-        return feats.max(dim=1).values
-
-    def operation(
-        self, local: torch.Tensor, seed_features: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Scores, widths [m] and offsets [m], each ``(S, num_angles, num_depths)``."""
-        out = self.op_head(torch.cat([local, seed_features], dim=1))
-        s, w, t = out.view(-1, 3, self.cfg.num_angles, len(self.cfg.depths)).unbind(1)
-        return s, w * WIDTH_SCALE, t * OFFSET_SCALE
+        return local / cfg.cylinder_radius, n_local, inside
 
     def grasps(
         self,

@@ -124,8 +124,7 @@ def scene_loss(
         seed_feat = feats[torch.from_numpy(seeds_i).to(device)]
         approach = -heads.views[torch.from_numpy(tg.teacher_view).to(device)]
         seeds = pts[torch.from_numpy(seeds_i).to(device)]
-        local = heads.group(pts, nrm, seeds, approach)
-        score, width, offset = heads.operation(local, seed_feat)
+        score, width, offset = heads.operate(pts, nrm, seeds, approach, seed_feat)
     if cfg.use_grasp and need_heads:
         obj_logit, gness = heads.point_scores(feats)
         obj_t = torch.from_numpy(arrays["objectness"][keep].astype(np.float32)).to(device)

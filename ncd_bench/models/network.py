@@ -47,10 +47,11 @@ __all__ = [
     "save_model",
 ]
 
-#: Version of the weight-file layout. 2: the detector config names its cylinder sampling;
-#: format-1 files (which grouped each seed's nearest points) load with ``nearest``.
+#: Version of the weight-file layout. 2: the detector config names its cylinder sampling and
+#: whether the operation head runs per angle frame; format-1 files (nearest-point grouping,
+#: one pass for all angles) load with ``cylinder_sampling: nearest, angle_frames: false``.
 WEIGHTS_FORMAT = 2
-_FORMAT1_DETECTOR = {"cylinder_sampling": "nearest"}
+_FORMAT1_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
 
 
 @dataclass(frozen=True)
@@ -247,8 +248,9 @@ class NCDGraspNet(nn.Module):
         if len(seed_rep) == 0:
             z = np.zeros(0)
             return PlanResult(empty, empty, z, z, pts, obj.numpy(), gness.numpy(), timings)
-        local = self.heads.group(p, n, seeds[seed_rep], approach)
-        score, width, offset = self.heads.operation(local, seed_feat[seed_rep])
+        score, width, offset = self.heads.operate(
+            p, n, seeds[seed_rep], approach, seed_feat[seed_rep]
+        )
         g = self.heads.grasps(seeds[seed_rep], approach, width.clamp(0.0, MAX_WIDTH), offset)
         flat_s = score.reshape(len(seed_rep), -1)
         # An opening beyond the stroke is no grasp the 2F-85 can make (the labels never hold

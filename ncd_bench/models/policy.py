@@ -46,6 +46,10 @@ class LearnedPolicy:
         weights: weight file (None: :func:`default_weights`).
         inference: seeds, views, bins and NMS of the inference.
         threads: torch CPU threads while planning (None: leave torch's setting).
+        avoid_failed: Drop the grasps within NMS distance (3 cm, 30 deg) of a grasp that
+            already failed in this scene (``PlanContext.failed``), unless that drops them all.
+            The network sees nearly the same cloud after a miss and would repeat it. Not in
+            the paper; ``ncd`` and ``grasp-only`` both use it.
     """
 
     name: str = "ncd"
@@ -53,6 +57,7 @@ class LearnedPolicy:
     weights: Path | None = None
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     threads: int | None = None
+    avoid_failed: bool = True
     _model: NCDGraspNet | None = field(default=None, init=False, repr=False)
     last_result: PlanResult | None = field(default=None, init=False, repr=False)
 
@@ -79,4 +84,12 @@ class LearnedPolicy:
         finally:
             torch.set_num_threads(previous)
         self.last_result = result
-        return result.grasps
+        grasps = result.grasps
+        failed = getattr(context, "failed", None)
+        if self.avoid_failed and failed is not None and len(failed) and len(grasps):
+            repeat = grasps.near(
+                failed, self.inference.nms_translation, self.inference.nms_rotation_deg
+            )
+            if not repeat.all():
+                grasps = grasps[~repeat]
+        return grasps
