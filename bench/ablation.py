@@ -47,7 +47,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--variants", nargs="+", default=list(ROWS))
     args = parser.parse_args()
-    table = {}
+    # Rows of earlier runs stay (a run of some variants adds to the table, it does not reset it).
+    table_path = args.out / "ablation.json"
+    table = json.loads(table_path.read_text()) if table_path.is_file() else {}
     for name in args.variants:
         cfg, base = load_train_config(CONFIGS / f"{name}.yaml")
         weights = base / cfg.out / "model.pt"
@@ -64,19 +66,20 @@ def main() -> None:
             scenes=args.scenes,
         )
         table[name] = {"ap": ap["policies"][policy]["paper"], "bench": bench["policies"][policy]}
-        (args.out / "ablation.json").write_text(json.dumps(table, indent=2))
+        table_path.write_text(json.dumps(table, indent=2))
     lines = [
-        "| variant | AP seen | AP_0.8 seen | AP_0.4 seen | AP novel | success | attempts with collision |",
-        "|---|---|---|---|---|---|---|",
+        "| variant | AP all | AP seen | AP_0.8 seen | AP_0.4 seen | AP novel | success "
+        "| attempts with collision |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, row in table.items():
-        ap, b = row["ap"], row["bench"]
+    for name in [n for n in ROWS if n in table]:
+        ap, b = table[name]["ap"], table[name]["bench"]
 
         def pct(split: str, key: str, ap=ap) -> str:
             return f"{100 * ap[split][key]:.1f}" if split in ap else "-"
 
         lines.append(
-            f"| {ROWS[name]} | {pct('seen', 'ap')} | {pct('seen', 'ap_0.8')} | "
+            f"| {ROWS[name]} | {pct('all', 'ap')} | {pct('seen', 'ap')} | {pct('seen', 'ap_0.8')} | "
             f"{pct('seen', 'ap_0.4')} | {pct('novel', 'ap')} | "
             f"{100 * b['success_rate']:.1f}% | {100 * b['collision_attempt_rate']:.1f}% |"
         )

@@ -31,6 +31,7 @@ import torch
 from ncd_bench.collision import grasp_collides
 from ncd_bench.datagen import load_shard
 from ncd_bench.grasp import GraspBatch
+from ncd_bench.models.ncd import bf16_supported, decoder_precision
 from ncd_bench.models.network import load_model
 from ncd_bench.models.policy import default_weights
 
@@ -97,33 +98,53 @@ def main() -> None:
     index = PointIndex(pts) if PointIndex is not None else None
     index_s = time.perf_counter() - t0
     rows = []
+    bf16 = bf16_supported()
     for m in args.sizes:
         g = _grasps(a, m, rng)
         gt = torch.from_numpy(g.to_array().astype(np.float32))
-        t_ncd, t_ex = [], []
+        t_ncd, t_bf16, t_ex = [], [], []
         for _ in range(args.repeats):
             with torch.no_grad():
                 t0 = time.perf_counter()
-                for i in range(0, m, 8192):
-                    model.ncd(fields, gt[i : i + 8192])
+                logits = torch.cat([model.ncd(fields, gt[i : i + 8192]) for i in range(0, m, 8192)])
                 t_ncd.append(time.perf_counter() - t0)
+                if bf16:
+                    t0 = time.perf_counter()
+                    with decoder_precision(True):
+                        lb = torch.cat(
+                            [model.ncd(fields, gt[i : i + 8192]) for i in range(0, m, 8192)]
+                        )
+                    t_bf16.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             grasp_collides(index if index is not None else pts, g)
             t_ex.append(time.perf_counter() - t0)
         ncd_s, ex_s = statistics.median(t_ncd), statistics.median(t_ex)
-        rows.append({"grasps": m, "ncd_s": ncd_s, "exact_s": ex_s, "exact_over_ncd": ex_s / ncd_s})
+        row = {"grasps": m, "ncd_s": ncd_s, "exact_s": ex_s, "exact_over_ncd": ex_s / ncd_s}
+        if bf16:
+            row["ncd_bf16_s"] = statistics.median(t_bf16)
+            # same decision (collision-free at f > 0.5) in bfloat16 as in float32
+            row["bf16_agreement"] = float(((lb > 0) == (logits > 0)).float().mean())
+        rows.append(row)
     print(
         f"\nNCD vs exact C(P, G), one scene ({len(pts)} observed points); latent z once per "
         f"scene: {1000 * latent:.1f} ms; exact index once per scene: {1000 * index_s:.1f} ms\n"
     )
     print(
-        "| grasps | NCD f(z, G) [ms] | NCD grasps/s | exact [ms] | exact grasps/s | exact / NCD time |"
+        "| grasps | NCD f(z, G) [ms] | NCD grasps/s | exact [ms] | exact grasps/s | exact / NCD time "
+        "| NCD bfloat16 [ms] | exact / NCD bf16 time | bf16 = fp32 decisions |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        extra = (
+            f"{1000 * r['ncd_bf16_s']:.1f} | {r['exact_s'] / r['ncd_bf16_s']:.2f} | "
+            f"{100 * r['bf16_agreement']:.2f}%"
+            if "ncd_bf16_s" in r
+            else "no native bfloat16 on this CPU | - | -"
+        )
         print(
             f"| {r['grasps']} | {1000 * r['ncd_s']:.1f} | {r['grasps'] / r['ncd_s']:,.0f} | "
-            f"{1000 * r['exact_s']:.1f} | {r['grasps'] / r['exact_s']:,.0f} | {r['exact_over_ncd']:.2f} |"
+            f"{1000 * r['exact_s']:.1f} | {r['grasps'] / r['exact_s']:,.0f} | "
+            f"{r['exact_over_ncd']:.2f} | {extra} |"
         )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -422,6 +422,32 @@ def test_learned_policy_does_not_repeat_a_failed_grasp(shard: dict[str, np.ndarr
     assert len(blocked) == len(first)
 
 
+def test_bf16_decoder_agrees_with_float32_or_says_it_falls_back(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from ncd_bench.models import ncd as ncd_module
+
+    torch.manual_seed(0)
+    model = NCDGraspNet().eval()
+    pts = torch.rand(3000, 3) * torch.tensor([0.3, 0.3, 0.1]) - torch.tensor([0.15, 0.15, 0.0])
+    nrm = torch.nn.functional.normalize(torch.randn(3000, 3), dim=1)
+    g = torch.tensor([[0.0, 0.0, 0.05, 0.0, 0.0, -1.0, 0.3, 0.05, 0.02]]).repeat(256, 1)
+    g[:, :3] += torch.randn(256, 3) * 0.03
+    with torch.no_grad():
+        fields = model.fields(pts, nrm)
+        ref = model.ncd(fields, g)
+        with ncd_module.decoder_precision(True):
+            low = model.ncd(fields, g)
+        assert low.dtype == torch.float32
+        if ncd_module.bf16_supported():
+            assert torch.allclose(torch.sigmoid(low), torch.sigmoid(ref), atol=0.02)
+        monkeypatch.setattr(ncd_module, "bf16_supported", lambda: False)
+        with caplog.at_level("WARNING"), ncd_module.decoder_precision(True):
+            same = model.ncd(fields, g)
+    assert torch.equal(same, ref)
+    assert "float32" in caplog.text
+
+
 def test_policy_names_with_weights(tmp_path: Path) -> None:
     from ncd_bench.models.policy import LearnedPolicy
     from ncd_bench.policies import available_policies, make_policy

@@ -17,6 +17,8 @@ which keeps ``f`` cheap and differentiable in ``G`` (the keypoints move with ``G
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 
 import torch
@@ -33,7 +35,39 @@ from ncd_bench.gripper import (
 )
 from ncd_bench.models.backbone import GridSpec, sample_field
 
-__all__ = ["NUM_KEYPOINTS", "NeuralCollisionDetector", "gsr_keypoints", "positional_encoding"]
+_log = logging.getLogger(__name__)
+
+__all__ = [
+    "NUM_KEYPOINTS",
+    "NeuralCollisionDetector",
+    "bf16_supported",
+    "decoder_precision",
+    "gsr_keypoints",
+    "positional_encoding",
+]
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU runs bfloat16 matrix products natively (AVX512-BF16 / AMX, via oneDNN)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def decoder_precision(bf16: bool) -> contextlib.AbstractContextManager:
+    """A context for the NCD decoder: bfloat16 autocast when asked for and supported.
+
+    The decoder's MLP is where NCD's time goes (100k grasps: ~2 s in float32 on 2 cores), and
+    on CPUs with native bfloat16 it runs 2-3x faster in it. Where the CPU lacks it, this falls
+    back to float32 and logs that it did.
+    """
+    if not bf16:
+        return contextlib.nullcontext()
+    if not bf16_supported():
+        _log.warning("bfloat16 NCD asked for, but this CPU has no native bfloat16: float32")
+        return contextlib.nullcontext()
+    return torch.autocast("cpu", dtype=torch.bfloat16)
 
 
 def positional_encoding(x: torch.Tensor, num_frequencies: int) -> torch.Tensor:
@@ -143,4 +177,4 @@ class NeuralCollisionDetector(nn.Module):
         if grasps.shape[0] == 0:
             return grasps.new_zeros((0,))
         h = torch.cat([self.encode_grasps(grasps), self.latent(fields, grasps)], dim=1)
-        return self.mlp(h).squeeze(-1)
+        return self.mlp(h).squeeze(-1).float()

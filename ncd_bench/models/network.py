@@ -35,7 +35,7 @@ from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.labels import LabelConfig
 from ncd_bench.models.backbone import GridSpec, VoxelUNet, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
-from ncd_bench.models.ncd import NeuralCollisionDetector
+from ncd_bench.models.ncd import NeuralCollisionDetector, decoder_precision
 
 __all__ = [
     "InferenceConfig",
@@ -77,6 +77,9 @@ class InferenceConfig:
         refine_top: Grasps refined (the best by s_grasp x f).
         refine_step: Length of one step in (x, w) [m].
         refine_max_shift: Largest total change of (x, w) [m].
+        ncd_bf16: Run the NCD decoder in bfloat16 where the CPU supports it natively
+            (:func:`~ncd_bench.models.ncd.decoder_precision`; 2-3x faster, decisions within a
+            fraction of a percent of float32: ``bench/bench_ncd.py``). Off by default.
     """
 
     num_points: int = 8192
@@ -95,6 +98,7 @@ class InferenceConfig:
     refine_top: int = 64
     refine_step: float = 0.001
     refine_max_shift: float = 0.008
+    ncd_bf16: bool = False
 
 
 @dataclass(frozen=True)
@@ -268,7 +272,8 @@ class NCDGraspNet(nn.Module):
         t3 = time.perf_counter()
         timings["operation"] = t3 - t2
         if use_ncd:
-            f = torch.sigmoid(self.ncd(fields, cand_g))
+            with decoder_precision(cfg.ncd_bf16):
+                f = torch.sigmoid(self.ncd(fields, cand_g))
             if cfg.refine_steps > 0:
                 cand_g, f = self.refine(fields, cand_g, f * s_grasp, cfg)
                 timings["refine"] = time.perf_counter() - t3
