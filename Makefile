@@ -25,7 +25,7 @@ test-fast: $(STAMP)
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
 # BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5); `oracle` is the
 # upper bound of a perfect detector (ground-truth meshes), `random` the lower bound.
-BENCH_POLICIES ?= ncd grasp-only antipodal oracle random
+BENCH_POLICIES ?= ncd ncd-refine grasp-only antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)

@@ -37,6 +37,8 @@ __all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]
 
 #: Ways to pick the grouped points of a cylinder (:class:`DetectorConfig`).
 CYLINDER_SAMPLING = ("uniform", "nearest")
+#: Seeds per chunk of the per-angle PointNet (cache-sized activations).
+_SEEDS_PER_CHUNK = 8
 #: Seed of the fixed per-point keys that pick a cylinder's uniform subset (deterministic).
 _GROUPING_SEED = 0
 
@@ -219,12 +221,28 @@ class GraspHeads(nn.Module):
         local = torch.where(inside[..., None], local, local[:, :1])
         n_local = torch.where(inside[..., None], n_local, n_local[:, :1])
         inside = inside[:, :1].expand_as(inside)
-        x = torch.cat([local, n_local], dim=-1)  # (S, k, 6)
-        h = torch.relu(torch.einsum("skf,ahf->skah", x, w_a) + first.bias)
-        feats = torch.relu(second(h))  # (S, k, A, C)
-        if not bool(inside.all()):
-            feats = feats * inside[:, :, None, None].to(feats.dtype)
-        feats = feats.max(dim=1).values  # (S, A, C)
+        s_, k = local.shape[:2]
+        # One product for all angles, the bias as a column of ones (no broadcast copy of the
+        # bias into the big output): (S k, A H), laid out as (S, k, A, H).
+        ones = local.new_ones(s_, k, 1)
+        x = torch.cat([local, n_local, ones], dim=-1)  # (S, k, 7)
+        w1 = torch.cat([w_a, first.bias.expand(na, -1)[..., None]], dim=-1)  # (A, H, 7)
+        w1 = w1.reshape(-1, 7).T
+        w2 = second.weight.T
+        any_outside = not bool(inside.all())
+        pooled = []
+        # A few seeds at a time keep the (seeds, k, A, C) activations in cache (about 2x
+        # faster on a CPU than one big product).
+        for i in range(0, s_, _SEEDS_PER_CHUNK):
+            xi = x[i : i + _SEEDS_PER_CHUNK]
+            h = torch.relu_(xi.reshape(-1, 7) @ w1).view(-1, w1.shape[1] // na)
+            # The second layer's bias and ReLU commute with the max over points (the bias is
+            # the same for every point, ReLU is monotone): both act after the max.
+            f = (h @ w2).view(len(xi), k, na, -1)  # (c, k, A, C)
+            if any_outside:  # every pick outside: zero features, as in the ReLU max
+                f = f.masked_fill(~inside[i : i + len(xi), :, None, None], -math.inf)
+            pooled.append(torch.amax(f, dim=1))
+        feats = torch.relu_(torch.cat(pooled) + second.bias)  # (S, A, C)
         # world z in each angle's frame (the inverse turn of the weights'): (S, A, 3)
         z_a, z_b, z_c = rot[:, None, 2, :].unbind(-1)  # row 2 of R: world z in the phi = 0 frame
         up = torch.stack([z_a.expand(-1, na), cos * z_b + sin * z_c, cos * z_c - sin * z_b], -1)
@@ -246,12 +264,23 @@ class GraspHeads(nn.Module):
             if cfg.cylinder_sampling == "uniform":
                 # Every point gets one fixed pseudo-random key; each cylinder keeps the k inside
                 # points with the smallest keys: a uniform subset, the same on every call.
-                rel_all = points[None, :, :] - seeds[:, None, :]  # (S, N, 3)
-                loc_all = torch.einsum("sji,snj->sni", rot, rel_all)
-                inside_all = _in_cylinder(loc_all, cfg.cylinder_radius, above, below)
+                # Height along the approach and squared distance from the axis of every
+                # (seed, point) pair from two matrix products: no (S, N, 3) offsets.
+                v = rot[:, :, 0]  # (S, 3) approach
+                along = v @ points.T - (v * seeds).sum(1, keepdim=True)  # (S, N)
+                dist2 = (
+                    (seeds * seeds).sum(1, keepdim=True)
+                    + (points * points).sum(1)[None, :]
+                    - 2.0 * seeds @ points.T
+                )
+                inside_all = (
+                    (along >= -above)
+                    & (along <= below)
+                    & (dist2 - along * along <= cfg.cylinder_radius**2)
+                )
                 gen = torch.Generator().manual_seed(_GROUPING_SEED)
                 keys = torch.rand(points.shape[0], generator=gen, dtype=points.dtype)
-                rank = torch.where(inside_all, keys[None, :], torch.full_like(loc_all[..., 0], 2.0))
+                rank = torch.where(inside_all, keys[None, :], torch.full_like(along, 2.0))
                 near = torch.topk(rank, k, dim=1, largest=False).indices
             else:
                 near = torch.topk(torch.cdist(seeds, points), k, dim=1, largest=False).indices
