@@ -110,14 +110,18 @@ def farthest_point_sampling(points: torch.Tensor, k: int, start: int = 0) -> tor
     n = points.shape[0]
     if n <= k:
         return torch.arange(n)
-    chosen = torch.empty(k, dtype=torch.long)
-    dist = torch.full((n,), math.inf, dtype=points.dtype)
+    # NumPy: k sequential steps of a few small array operations, where torch's per-call
+    # overhead would dominate.
+    pts = points.detach().cpu().numpy().astype(np.float32, copy=False)
+    chosen = np.empty(k, dtype=np.int64)
+    dist = np.full(n, np.inf, dtype=np.float32)
     idx = start
     for i in range(k):
         chosen[i] = idx
-        dist = torch.minimum(dist, ((points - points[idx]) ** 2).sum(1))
-        idx = int(torch.argmax(dist))
-    return chosen
+        d = pts - pts[idx]
+        np.minimum(dist, np.einsum("ij,ij->i", d, d), out=dist)
+        idx = int(np.argmax(dist))
+    return torch.from_numpy(chosen)
 
 
 class GraspHeads(nn.Module):
