@@ -48,10 +48,11 @@ __all__ = [
 ]
 
 #: Version of the weight-file layout. 2: the detector config names its cylinder sampling and
-#: whether the operation head runs per angle frame; format-1 files (nearest-point grouping,
-#: one pass for all angles) load with ``cylinder_sampling: nearest, angle_frames: false``.
+#: whether the operation head runs per angle frame.
 WEIGHTS_FORMAT = 2
-_FORMAT1_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
+#: What files from before those detector keys existed did (format 1: nearest-point grouping,
+#: one operation-head pass for all angles); a stored config without a key gets its value here.
+_LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
 
 
 @dataclass(frozen=True)
@@ -380,8 +381,8 @@ def load_model(
         raise NcdBenchError(
             f"{path}: config hash {blob.get('config_hash')} does not match its config ({got})"
         )
-    if fmt == 1:
-        stored = {**stored, "detector": {**_FORMAT1_DETECTOR, **stored["detector"]}}
+    # Keys an older file lacks take the value that file was trained with, not today's default.
+    stored = {**stored, "detector": {**_LEGACY_DETECTOR, **stored["detector"]}}
     cfg = ModelConfig.from_dict(stored)
     got = config_hash(cfg)
     if expected is not None and config_hash(expected) != got:
