@@ -15,12 +15,12 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import InferenceConfig, NCDGraspNet, PlanResult, load_model
 from ncd_bench.perception import Observation
+from ncd_bench.policies import PlanContext
 
 __all__ = ["SHIPPED_WEIGHTS", "WEIGHTS_ENV", "LearnedPolicy", "default_weights"]
 
@@ -68,8 +68,8 @@ class LearnedPolicy:
             self._model, _ = load_model(self.weights or default_weights())
         return self._model
 
-    def plan(self, observation: Observation, context: object) -> GraspBatch:
-        rng = getattr(context, "rng", None) or np.random.default_rng(0)
+    def plan(self, observation: Observation, context: PlanContext) -> GraspBatch:
+        rng = context.rng
         previous = torch.get_num_threads()
         if self.threads is not None:
             torch.set_num_threads(self.threads)
@@ -85,8 +85,8 @@ class LearnedPolicy:
             torch.set_num_threads(previous)
         self.last_result = result
         grasps = result.grasps
-        failed = getattr(context, "failed", None)
-        if self.avoid_failed and failed is not None and len(failed) and len(grasps):
+        failed = context.failed
+        if self.avoid_failed and len(failed) and len(grasps):
             repeat = grasps.near(
                 failed, self.inference.nms_translation, self.inference.nms_rotation_deg
             )
