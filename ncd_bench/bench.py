@@ -8,7 +8,12 @@ after a success (the paper's real-robot protocol, Section IV-F; VGN's clutter-re
 
 Output in ``DIR``:
 
-* ``results.jsonl``: one line per attempt, appended as it finishes;
+* ``results.jsonl``: one line per attempt, appended as it finishes. Besides the executor's
+  physics-measured outcome and collision events, ``gsr_collision`` is the paper's exact check
+  C(P, G) (eq. 2) of the executed grasp on the scene's true geometry just before it ran: the
+  definition of collision the labels and the NCD are trained on, which sees the grasp pose's
+  Grasp Safety Region, not the whole gripper, arm and motion (``bench/collision_sources.py``
+  compares the two);
 * ``scenes_done.jsonl``: one line per finished (policy, scene); ``--resume`` keeps the attempts of
   finished scenes, drops those of a scene cut off mid-way and re-runs it (runs are deterministic,
   so nothing is lost or duplicated);
@@ -35,11 +40,13 @@ from typing import Any
 import numpy as np
 
 from ncd_bench import metrics
+from ncd_bench.collision import grasp_collides
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome, execute_grasp
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.labels import SceneGeometry
 from ncd_bench.perception import Camera
 from ncd_bench.policies import PlanContext, make_policy
 from ncd_bench.robot import HOME_Q
@@ -97,9 +104,17 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
             )
             grasps = policy.plan(obs, context)
             t2 = time.perf_counter()
+            # The paper's collision C(P, G) of what is executed, on the true geometry before the
+            # motion moves anything (the physical contacts are measured by the executor).
+            truth = SceneGeometry.from_scene(scene).collision_points() if len(grasps) else None
             recorder = VideoRecorder(scene.model) if job.video_dir is not None else None
             result, chosen = _execute_best(scene, grasps, recorder)
             t3 = time.perf_counter()
+            gsr_collision = (
+                None
+                if chosen is None or truth is None
+                else bool(grasp_collides(truth, grasps[chosen])[0])
+            )
             video = None
             if recorder is not None:
                 name = f"{job.policy}_scene{job.scene_index:03d}_attempt{attempt}_{result.outcome.value}.mp4"
@@ -119,6 +134,7 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
                 else [round(float(v), 6) for v in grasps[chosen].to_array()[0]],
                 "grasp_rank": chosen,
                 **result.to_dict(),
+                "gsr_collision": gsr_collision,
                 "grasped_name": names.get(result.grasped_object or ""),
                 "capture_s": round(t1 - t0, 4),
                 "plan_s": round(t2 - t1, 4),
@@ -366,19 +382,20 @@ def report_markdown(report: dict[str, Any]) -> str:
         f"{p['scenes']} scenes x {p['objects_per_scene']} objects, up to {p['attempts_per_scene']} attempts per scene; "
         f"object set: **{report['object_set']}**.",
         "",
-        "| method | success rate | 95% CI | attempts | successes | collisions / attempt | attempts with collision | declutter rate | s / attempt |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | success rate | 95% CI | attempts | successes | collisions / attempt | attempts with collision | grasps in collision (exact C) | declutter rate | s / attempt |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in report["policies"].items():
         lo, hi = s["ci95"]
         lines.append(
             f"| {name} | {_pct(s['success_rate'])} | {_pct(lo)}-{_pct(hi)} | {s['attempts']} | {s['successes']} | "
-            f"{s['collisions_per_attempt']:.2f} | {_pct(s['collision_attempt_rate'])} | {_pct(s['declutter_rate'])} | "
+            f"{s['collisions_per_attempt']:.2f} | {_pct(s['collision_attempt_rate'])} | "
+            f"{_pct(s.get('gsr_collision_rate', math.nan))} | {_pct(s['declutter_rate'])} | "
             f"{s['seconds_per_attempt']:.2f} |"
         )
     ref = report["paper_reference"]
     lines.append(
-        f"| paper, NCD on the real robot (reference) | {_pct(ref['success_rate'])} | | 100 | 94 | | | | |"
+        f"| paper, NCD on the real robot (reference) | {_pct(ref['success_rate'])} | | 100 | 94 | | | | | |"
     )
     lines += ["", "Outcomes per policy:", ""]
     for name, s in report["policies"].items():

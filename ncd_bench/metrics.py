@@ -436,7 +436,9 @@ def summarize_attempts(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         success rate), ``collisions`` (total), ``collisions_per_attempt``,
         ``collision_attempt_rate`` (fraction of attempts with any collision), ``scenes``,
         ``objects``, ``declutter_rate`` (successes per scene, capped at its object count,
-        over all objects) and ``seconds_per_attempt``. Rates are NaN for no attempts.
+        over all objects), ``seconds_per_attempt`` and ``gsr_collision_rate`` (the fraction of
+        executed grasps the exact check C(P, G) flags, over the records that carry a
+        ``gsr_collision`` that is not None). Rates are NaN for no attempts.
 
     Raises:
         KeyError: if a record lacks one of the keys.
@@ -450,6 +452,7 @@ def summarize_attempts(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     collisions = sum(int(r["collisions"]) for r in records)
     collided = sum(bool(r["collided"]) for r in records)
     duration = sum(float(r["duration_s"]) for r in records)
+    checked = [bool(r["gsr_collision"]) for r in records if r.get("gsr_collision") is not None]
     removed: dict[int, int] = {}
     objects: dict[int, int] = {}
     for r in records:
@@ -470,4 +473,5 @@ def summarize_attempts(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "objects": total_objects,
         "declutter_rate": declutter_rate(total_removed, total_objects),
         "seconds_per_attempt": duration / n if n else math.nan,
+        "gsr_collision_rate": sum(checked) / len(checked) if checked else math.nan,
     }

@@ -10,6 +10,7 @@ import pytest
 from ncd_bench.bench import check_regression, run_benchmark
 from ncd_bench.cli import main
 from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch
 
 TIMING_KEYS = {"capture_s", "plan_s", "execute_s", "duration_s", "wall_time"}
 
@@ -47,9 +48,11 @@ def test_run_writes_results_report_and_plots(reference_run: Path) -> None:
         "declutter_rate",
         "ci95",
         "seconds_per_attempt",
+        "gsr_collision_rate",
     ):
         assert key in stats
     assert stats["attempts"] == len(records)
+    assert all(r["gsr_collision"] in (True, False, None) for r in records)
     assert report["object_set"] == "procedural"
     md = (reference_run / "report.md").read_text()
     assert "| antipodal |" in md and "paper" in md and "procedural" in md
@@ -97,6 +100,27 @@ def test_regression_check_flags_a_drop(reference_run: Path, tmp_path: Path) -> N
     assert check_regression(report, baseline, tolerance=0.05)
     baseline.write_text(json.dumps({"policies": {"antipodal": {"success_rate": rate}}}))
     assert check_regression(report, baseline, tolerance=0.05) == []
+
+
+def test_records_flag_a_grasp_into_the_table_with_the_exact_check(tmp_path: Path) -> None:
+    from ncd_bench.policies import register_policy
+
+    @register_policy("_test_into_table")
+    class IntoTable:
+        """Straight down onto an object, fingertips 3 cm below the table top."""
+
+        name = "_test_into_table"
+
+        def plan(self, observation, context) -> GraspBatch:
+            T = next(iter(context.scene.object_poses().values()))
+            return GraspBatch.from_array([[T[0, 3], T[1, 3], 0.0, 0, 0, -1, 0, 0.05, 0.03]])
+
+    run_benchmark("smoke", ["_test_into_table"], tmp_path / "run", progress=False, scenes=1)
+    records = _results(tmp_path / "run")
+    executed = [r for r in records if r["grasp_rank"] is not None]
+    assert executed and all(r["gsr_collision"] is True for r in executed)
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["policies"]["_test_into_table"]["gsr_collision_rate"] == 1.0
 
 
 def test_unknown_policy_is_a_clear_cli_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -422,6 +422,31 @@ def test_learned_policy_does_not_repeat_a_failed_grasp(shard: dict[str, np.ndarr
     assert len(blocked) == len(first)
 
 
+@needs_weights
+def test_learned_policy_proposes_nothing_below_its_score_threshold(
+    shard: dict[str, np.ndarray],
+) -> None:
+    from types import SimpleNamespace
+
+    from ncd_bench.fusion import PointCloud
+    from ncd_bench.models.policy import LearnedPolicy
+    from ncd_bench.policies import PlanContext
+
+    obs = SimpleNamespace(cloud=PointCloud(shard["points"], shard["normals"]))
+    every = LearnedPolicy(name="ncd", min_score=0.0).plan(
+        obs, PlanContext(rng=np.random.default_rng(0))
+    )
+    kept = LearnedPolicy(name="ncd").plan(obs, PlanContext(rng=np.random.default_rng(0)))
+    assert len(kept) and (kept.scores >= 0.05).all()
+    np.testing.assert_array_equal(kept.to_array(), every[every.scores >= 0.05].to_array())
+    top = LearnedPolicy(name="ncd", min_score=1.0).plan(
+        obs, PlanContext(rng=np.random.default_rng(0))
+    )
+    assert len(top) == int((every.scores >= 1.0).sum())
+    with pytest.raises(NcdBenchError, match="min_score"):
+        LearnedPolicy(name="ncd", min_score=float("nan"))
+
+
 def test_bf16_decoder_agrees_with_float32_or_says_it_falls_back(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import InferenceConfig, NCDGraspNet, PlanResult, load_model
 from ncd_bench.perception import Observation
@@ -50,6 +51,13 @@ class LearnedPolicy:
             already failed in this scene (``PlanContext.failed``), unless that drops them all.
             The network sees nearly the same cloud after a miss and would repeat it. Not in
             the paper; ``ncd`` and ``grasp-only`` both use it.
+        min_score: Grasps ranked below this score (``s_grasp x f`` for ``ncd``, ``s_grasp``
+            for ``grasp-only``) are not proposed; when none reaches it the policy proposes
+            nothing and the runner records ``no_grasp`` (a failed attempt without motion), as
+            VGN's quality threshold does. The network's top score is bimodal: ordinary scenes
+            start above 0.05, while scenes whose last object it cannot grasp (a flat wrench, a
+            bowl's rim against a wall) top out below 1e-4, every candidate predicted to collide:
+            executing those mostly drove a finger into the table.
     """
 
     name: str = "ncd"
@@ -58,8 +66,13 @@ class LearnedPolicy:
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     threads: int | None = None
     avoid_failed: bool = True
+    min_score: float = 0.05
     _model: NCDGraspNet | None = field(default=None, init=False, repr=False)
     last_result: PlanResult | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_score <= 1.0:
+            raise NcdBenchError(f"min_score: must be in [0, 1], got {self.min_score}")
 
     @property
     def model(self) -> NCDGraspNet:
@@ -84,7 +97,7 @@ class LearnedPolicy:
         finally:
             torch.set_num_threads(previous)
         self.last_result = result
-        grasps = result.grasps
+        grasps = result.grasps[result.grasps.scores >= self.min_score]
         failed = context.failed
         if self.avoid_failed and len(failed) and len(grasps):
             repeat = grasps.near(
