@@ -40,7 +40,6 @@ from typing import Any
 import numpy as np
 
 from ncd_bench import metrics
-from ncd_bench.collision import grasp_collides
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome, execute_grasp
@@ -104,17 +103,14 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
             )
             grasps = policy.plan(obs, context)
             t2 = time.perf_counter()
-            # The paper's collision C(P, G) of what is executed, on the true geometry before the
-            # motion moves anything (the physical contacts are measured by the executor).
-            truth = SceneGeometry.from_scene(scene).collision_points() if len(grasps) else None
+            # The paper's collision C(P, G) of what may be executed, on the true geometry before
+            # the motion moves anything (the physical contacts are measured by the executor).
+            tried = grasps[: min(len(grasps), MAX_REACHABILITY_TRIES)]
+            exact = SceneGeometry.from_scene(scene).collides(tried) if len(tried) else None
             recorder = VideoRecorder(scene.model) if job.video_dir is not None else None
             result, chosen = _execute_best(scene, grasps, recorder)
             t3 = time.perf_counter()
-            gsr_collision = (
-                None
-                if chosen is None or truth is None
-                else bool(grasp_collides(truth, grasps[chosen])[0])
-            )
+            gsr_collision = None if chosen is None or exact is None else bool(exact[chosen])
             video = None
             if recorder is not None:
                 name = f"{job.policy}_scene{job.scene_index:03d}_attempt{attempt}_{result.outcome.value}.mp4"

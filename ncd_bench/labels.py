@@ -332,6 +332,17 @@ class SceneGeometry:
         parts = self._collision_parts(spacing, table_margin, seed)
         return np.concatenate([*parts.objects, parts.table])
 
+    def collides(
+        self, grasps: GraspBatch | npt.ArrayLike, cfg: LabelConfig | None = None
+    ) -> BoolArray:
+        """The exact C(P, G) (paper eq. 2) of each grasp on this geometry, as the labels compute
+        it: points at ``cfg``'s collision spacing on every object and the table top."""
+        cfg = cfg or LabelConfig()
+        if not isinstance(grasps, GraspBatch):
+            grasps = GraspBatch.from_array(grasps)
+        parts = self._collision_parts(cfg.collision_spacing, cfg.table_margin, cfg.collision_seed)
+        return _collides(parts, self.table_z, grasps, cfg.spec)
+
     def _collision_parts(self, spacing: float, table_margin: float, seed: int) -> _CollisionParts:
         if spacing <= 0:
             raise ValueError(f"spacing must be > 0, got {spacing}")

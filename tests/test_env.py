@@ -43,6 +43,10 @@ def test_a_step_reports_the_outcome_in_info() -> None:
         assert key in info
     assert reward == float(info["success"])
     assert obs["depth"].shape == env.observation_space["depth"].shape
+    # The same spot with the fingertips 3 cm into the table: the exact check flags it.
+    into_table = np.array([*top[:2], 0.0, 0, 0, -1, 0.0, 0.05, 0.03], dtype=np.float32)
+    info = env.step(into_table)[4]
+    assert info["gsr_collision"] is True
     env.close()
 
 

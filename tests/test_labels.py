@@ -473,3 +473,10 @@ def test_from_scene_uses_the_objects_on_the_table() -> None:
     assert g.object_ids == (0, 1)
     np.testing.assert_allclose(g.meshes[1].bounds.mean(axis=0), [0.1, 0.0, 0.02])
     assert g.table_z == 0.0 and g.table_half_extents == (0.4, 0.5)
+
+
+def test_scene_geometry_collides_is_the_labels_collision(three_objects, three_labels) -> None:
+    pick = np.random.default_rng(0).choice(len(three_labels), 400, replace=False)
+    flags = three_objects.collides(three_labels.grasps[pick], FAST)
+    np.testing.assert_array_equal(flags, np.asarray(three_labels.collision, dtype=bool)[pick])
+    assert 0 < flags.sum() < len(flags)

@@ -14,6 +14,7 @@ from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import ExecutorConfig, execute_grasp
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
+from ncd_bench.labels import SceneGeometry
 from ncd_bench.perception import Camera, Observation, colorize_depth
 from ncd_bench.robot import HOME_Q, WRIST_CAMERA_NAME
 from ncd_bench.scene import Scene, generate_scene, load_task_assets
@@ -67,8 +68,9 @@ class NCDGraspEnv(gym.Env):
 
     ## Info
     ``success`` (bool), ``outcome`` and ``reason`` (strings, see ``GraspOutcome``),
-    ``collisions`` (int, collision events), ``collided`` (bool), ``grasped_object`` (object name
-    or None), ``objects_left`` (int), ``attempt`` (int), ``reward_success``, ``reward_collision``.
+    ``collisions`` (int, collision events), ``collided`` (bool), ``gsr_collision`` (bool: the
+    paper's exact check C(P, G) of the action on the true geometry before the attempt, what the
+    NCD learns), ``grasped_object`` (object name or None), ``objects_left`` (int), ``attempt`` (int), ``reward_success``, ``reward_collision``.
 
     ## Arguments
     ``task`` (name or path of a task YAML, or a ``TaskConfig``), ``render_mode``
@@ -161,7 +163,9 @@ class NCDGraspEnv(gym.Env):
             raise ValueError("action's approach vector v (entries 3-5) has zero length")
         a[7] = np.clip(a[7], 0.0, MAX_WIDTH)
         a[8] = np.clip(a[8], 0.0, self.action_space.high[8])
-        result = execute_grasp(self._scene, GraspBatch.from_array(a[None]), ExecutorConfig())
+        grasp = GraspBatch.from_array(a[None])
+        gsr_collision = bool(SceneGeometry.from_scene(self._scene).collides(grasp)[0])
+        result = execute_grasp(self._scene, grasp, ExecutorConfig())
         names = {o.body: o.name for o in self._scene.objects}
         if result.success and result.grasped_object is not None:
             self._scene.remove_object(result.grasped_object)
@@ -177,6 +181,7 @@ class NCDGraspEnv(gym.Env):
             "reason": result.outcome.reason,  # type: ignore[attr-defined]
             "collisions": len(result.collisions),
             "collided": result.collided,
+            "gsr_collision": gsr_collision,
             "grasped_object": names.get(result.grasped_object or ""),
             "objects_left": left,
             "attempt": self._attempt,
