@@ -14,18 +14,21 @@ The grasp-only variant is ranked by ``s_grasp`` (``grasp-only@weights``), every 
 Usage::
 
     .venv/bin/python bench/ablation.py [--out out/ablation] [--scenes 20] [--workers 2]
-        [--variants grasp_only ncd ncd_reg ncd_ffc ncd_sym ncd_sa]
+        [--variants grasp_only ncd ncd_reg ncd_ffc ncd_sym ncd_sa] [--min-score 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 
 from ncd_bench.bench import run_benchmark
 from ncd_bench.evaluation import evaluate_ap_task
+from ncd_bench.models.policy import LearnedPolicy
 from ncd_bench.models.train import load_train_config, train
+from ncd_bench.policies import register_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "tasks" / "train" / "ablation"
@@ -46,6 +49,14 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--variants", nargs="+", default=list(ROWS))
+    parser.add_argument(
+        "--min-score",
+        type=float,
+        default=None,
+        help="the learned policies' score threshold (LearnedPolicy.min_score; default: theirs). "
+        "Set, the policies are built in this process and the protocol runs with one worker; "
+        "0 repeats the rows measured before the threshold existed",
+    )
     args = parser.parse_args()
     # Rows of earlier runs stay (a run of some variants adds to the table, it does not reset it).
     table_path = args.out / "ablation.json"
@@ -55,22 +66,40 @@ def main() -> None:
         weights = base / cfg.out / "model.pt"
         if not weights.is_file():
             weights = train(cfg, base, resume=True)
-        policy = f"{'grasp-only' if name == 'grasp_only' else 'ncd'}@{weights}"
+        base_name = "grasp-only" if name == "grasp_only" else "ncd"
+        policy = f"{base_name}@{weights}"
+        workers = args.workers
+        if args.min_score is not None:
+            policy = f"{policy}?min_score={args.min_score:g}"
+            register_policy(policy)(
+                partial(
+                    LearnedPolicy,
+                    name=policy,
+                    use_ncd=base_name == "ncd",
+                    weights=weights,
+                    min_score=args.min_score,
+                )
+            )
+            workers = 1  # the registration lives in this process only
         ap = evaluate_ap_task(args.task, [policy], args.out / name / "ap", scenes=args.scenes)
         bench = run_benchmark(
             args.task,
             [policy],
             args.out / name / "bench",
-            workers=args.workers,
+            workers=workers,
             resume=True,
             scenes=args.scenes,
         )
-        table[name] = {"ap": ap["policies"][policy]["paper"], "bench": bench["policies"][policy]}
+        table[name] = {
+            "ap": ap["policies"][policy]["paper"],
+            "bench": bench["policies"][policy],
+            "min_score": LearnedPolicy.min_score if args.min_score is None else args.min_score,
+        }
         table_path.write_text(json.dumps(table, indent=2))
     lines = [
         "| variant | AP all | AP seen | AP_0.8 seen | AP_0.4 seen | AP novel | success "
-        "| attempts with collision |",
-        "|---|---|---|---|---|---|---|---|",
+        "| attempts with collision | min_score |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name in [n for n in ROWS if n in table]:
         ap, b = table[name]["ap"], table[name]["bench"]
@@ -81,7 +110,8 @@ def main() -> None:
         lines.append(
             f"| {ROWS[name]} | {pct('all', 'ap')} | {pct('seen', 'ap')} | {pct('seen', 'ap_0.8')} | "
             f"{pct('seen', 'ap_0.4')} | {pct('novel', 'ap')} | "
-            f"{100 * b['success_rate']:.1f}% | {100 * b['collision_attempt_rate']:.1f}% |"
+            f"{100 * b['success_rate']:.1f}% | {100 * b['collision_attempt_rate']:.1f}% | "
+            f"{table[name].get('min_score', 0):g} |"
         )
     (args.out / "ablation.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
