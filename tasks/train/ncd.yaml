@@ -5,7 +5,7 @@
 # defaults of ModelConfig / LossConfig (the paper's eq. 16 weights) unless set here.
 data: ../../data/real_robot_table
 out: ../../runs/ncd
-epochs: 16
+epochs: 32
 lr: 0.001
 val_scenes: 8
 seed: 0
