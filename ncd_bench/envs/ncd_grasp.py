@@ -70,7 +70,8 @@ class NCDGraspEnv(gym.Env):
     ``success`` (bool), ``outcome`` and ``reason`` (strings, see ``GraspOutcome``),
     ``collisions`` (int, collision events), ``collided`` (bool), ``gsr_collision`` (bool: the
     paper's exact check C(P, G) of the action on the true geometry before the attempt, what the
-    NCD learns), ``grasped_object`` (object name or None), ``objects_left`` (int), ``attempt`` (int), ``reward_success``, ``reward_collision``.
+    NCD learns), ``grasped_object`` (object name or None), ``objects_left`` (int), ``attempt``
+    (int), ``reward_success``, ``reward_collision``.
 
     ## Arguments
     ``task`` (name or path of a task YAML, or a ``TaskConfig``), ``render_mode``

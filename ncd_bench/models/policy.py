@@ -55,9 +55,9 @@ class LearnedPolicy:
             for ``grasp-only``) are not proposed; when none reaches it the policy proposes
             nothing and the runner records ``no_grasp`` (a failed attempt without motion), as
             VGN's quality threshold does. The network's top score is bimodal: ordinary scenes
-            start above 0.05, while scenes whose last object it cannot grasp (a flat wrench, a
-            bowl's rim against a wall) top out below 1e-4, every candidate predicted to collide:
-            executing those mostly drove a finger into the table.
+            start above 0.05, while the last attempts of scenes whose remaining object it cannot
+            grasp (a flat wrench, in one of them) top out below 1e-4, every candidate predicted
+            to collide: executing those mostly drove a finger into the table.
     """
 
     name: str = "ncd"
