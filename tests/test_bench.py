@@ -102,10 +102,11 @@ def test_regression_check_flags_a_drop(reference_run: Path, tmp_path: Path) -> N
     assert check_regression(report, baseline, tolerance=0.05) == []
 
 
-def test_records_flag_a_grasp_into_the_table_with_the_exact_check(tmp_path: Path) -> None:
-    from ncd_bench.policies import register_policy
+def test_records_flag_a_grasp_into_the_table_with_the_exact_check(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ncd_bench import policies
 
-    @register_policy("_test_into_table")
     class IntoTable:
         """Straight down onto an object, fingertips 3 cm below the table top."""
 
@@ -115,6 +116,8 @@ def test_records_flag_a_grasp_into_the_table_with_the_exact_check(tmp_path: Path
             T = next(iter(context.scene.object_poses().values()))
             return GraspBatch.from_array([[T[0, 3], T[1, 3], 0.0, 0, 0, -1, 0, 0.05, 0.03]])
 
+    # registered for this test only (the registry is the policies module's)
+    monkeypatch.setitem(policies._BUILTIN, "_test_into_table", IntoTable)
     run_benchmark("smoke", ["_test_into_table"], tmp_path / "run", progress=False, scenes=1)
     records = _results(tmp_path / "run")
     executed = [r for r in records if r["grasp_rank"] is not None]
