@@ -32,20 +32,21 @@ bench: $(STAMP)
 	$(VENV)/bin/ncd-bench bench real_robot_table $(foreach p,$(BENCH_POLICIES),--policy $(p)) \
 		--out $(BENCH_OUT) --workers $(BENCH_WORKERS) --resume
 
-# Regenerates the shipped weights from scratch: training data of the real-robot table task
-# (its non-novel procedural objects), then training (resumable: rerun after a crash).
+# Regenerates the shipped weights from scratch: training data of tasks/train_scenes.yaml (the
+# real-robot table's piles over the whole object set, its non-novel objects only), then training
+# (resumable: rerun after a crash).
 TRAIN_SCENES ?= 160
-TRAIN_DATA ?= data/real_robot_table
+TRAIN_DATA ?= data/train_scenes
 WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
 train: $(STAMP)
-	$(VENV)/bin/ncd-bench datagen real_robot_table --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
+	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data ../../$(TRAIN_DATA) --resume --install $(WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12
 eval-ncd: $(STAMP)
-	$(VENV)/bin/ncd-bench datagen real_robot_table --split test-seen --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-seen --workers 2
-	$(VENV)/bin/ncd-bench datagen real_robot_table --split test-novel --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-novel --workers 2
+	$(VENV)/bin/ncd-bench datagen train_scenes --split test-seen --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-seen --workers 2
+	$(VENV)/bin/ncd-bench datagen train_scenes --split test-novel --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-novel --workers 2
 	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --out out/ncd_eval
 	$(PY) bench/bench_ncd.py --data $(TRAIN_DATA)-test-seen --json out/ncd_eval/speed.json
 

@@ -9,7 +9,7 @@ scores with the label qualities.
 
 Usage::
 
-    .venv/bin/python bench/angle_choice.py [WEIGHTS ...] [--data data/real_robot_table-test-seen]
+    .venv/bin/python bench/angle_choice.py [WEIGHTS ...] [--data data/train_scenes-test-seen]
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def angle_choice(weights: Path, data: Path, scenes: int, seeds: int) -> dict[str
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("weights", type=Path, nargs="*")
-    parser.add_argument("--data", type=Path, default=Path("data/real_robot_table-test-seen"))
+    parser.add_argument("--data", type=Path, default=Path("data/train_scenes-test-seen"))
     parser.add_argument("--scenes", type=int, default=12)
     parser.add_argument("--seeds", type=int, default=256)
     args = parser.parse_args()

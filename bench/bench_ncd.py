@@ -12,7 +12,7 @@
 Usage::
 
     .venv/bin/python bench/bench_ncd.py [--weights ncd_bench/models/weights/ncd_procedural.pt]
-        [--data data/real_robot_table-test-seen] [--scenes 8] [--sizes 1000 10000 100000]
+        [--data data/train_scenes-test-seen] [--scenes 8] [--sizes 1000 10000 100000]
         [--threads 2] [--json out/bench_ncd.json]
 """
 
@@ -51,7 +51,7 @@ def _grasps(arrays: dict[str, np.ndarray], m: int, rng: np.random.Generator) -> 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--weights", type=Path, default=None)
-    parser.add_argument("--data", type=Path, default=Path("data/real_robot_table-test-seen"))
+    parser.add_argument("--data", type=Path, default=Path("data/train_scenes-test-seen"))
     parser.add_argument("--scenes", type=int, default=8)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     parser.add_argument("--repeats", type=int, default=3)

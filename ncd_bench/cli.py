@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("figures-ncd", help="pictures like the paper's Figs. 4-6")
     p.add_argument("--data", type=Path, required=True, help="held-out shard folder")
     p.add_argument("--split", default="test-seen", choices=["train", "test-seen", "test-novel"])
-    p.add_argument("--task", default="real_robot_table", help="the task the shards came from")
+    p.add_argument("--task", default="train_scenes", help="the task the shards came from")
     p.add_argument("--index", type=int, default=0, help="scene index in the folder")
     p.add_argument("--report", type=Path, default=None, help="a bench report.json (Fig. 6)")
     p.add_argument("--weights", type=Path, default=None)
@@ -174,6 +174,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", action="append", required=True, dest="policies")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+
+    p = sub.add_parser(
+        "object-fit", help="lift rate of each object alone on the table (which objects fit)"
+    )
+    _add_task_arg(p)
+    p.add_argument("--set", default=None, dest="object_set", help="default: the task's set")
+    p.add_argument("--objects", nargs="+", default=None, help="only these objects")
+    p.add_argument(
+        "--policy", action="append", dest="policies", default=None, help="default: oracle"
+    )
+    p.add_argument("--drops", type=int, default=10, help="single-object scenes per object")
+    p.add_argument("--attempts", type=int, default=3, help="grasp attempts per drop")
+    p.add_argument("--min-rate", type=float, default=0.8, help="share of drops lifted to fit")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, required=True)
 
     p = sub.add_parser("bench-world", help="time scene generation, rendering, fusion, asset import")
     p.add_argument("--task", default="real_robot_table")
@@ -294,6 +309,22 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             make_policy(name)
         evaluate_ap_task(args.task, args.policies, args.out, scenes=args.scenes)
         print((args.out / "ap.md").read_text())
+        return 0
+    if args.command == "object-fit":
+        from ncd_bench.object_fit import fit_markdown, measure_object_fit
+
+        result = measure_object_fit(
+            args.task,
+            args.out,
+            object_set=args.object_set,
+            names=args.objects,
+            policies=args.policies or ["oracle"],
+            drops=args.drops,
+            attempts=args.attempts,
+            min_rate=args.min_rate,
+            workers=args.workers,
+        )
+        print(fit_markdown(result))
         return 0
     if args.command == "policies":
         from ncd_bench.policies import available_policies

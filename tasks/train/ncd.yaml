@@ -1,9 +1,9 @@
 # Training of the shipped NCD grasp network (make train): data from
-#   ncd-bench datagen real_robot_table --scenes 160 --out data/real_robot_table
+#   ncd-bench datagen train_scenes --scenes 160 --out data/train_scenes
 # (the task's non-novel procedural objects; paths below are relative to this file).
 # Every key is a field of ncd_bench.models.train.TrainConfig; model and loss take the
 # defaults of ModelConfig / LossConfig (the paper's eq. 16 weights) unless set here.
-data: ../../data/real_robot_table
+data: ../../data/train_scenes
 out: ../../runs/ncd
 epochs: 32
 lr: 0.001

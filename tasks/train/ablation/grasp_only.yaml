@@ -1,6 +1,6 @@
 # Ablation (paper Table II): the detector alone (no NCD loss, no regularizers): the paper's baseline row.
 # Same data, seed and schedule as tasks/train/ncd.yaml (the full method, + L_reg), fewer epochs.
-data: ../../../data/real_robot_table
+data: ../../../data/train_scenes
 out: ../../../runs/ablation/grasp_only
 epochs: 8
 lr: 0.001

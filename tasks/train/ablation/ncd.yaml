@@ -1,6 +1,6 @@
 # Ablation (paper Table II): + NCD (L_collision), no regularizers.
 # Same data, seed and schedule as tasks/train/ncd.yaml (the full method, + L_reg), fewer epochs.
-data: ../../../data/real_robot_table
+data: ../../../data/train_scenes
 out: ../../../runs/ablation/ncd
 epochs: 8
 lr: 0.001

@@ -1,6 +1,6 @@
 # Ablation (paper Table II): + NCD + L_reg (all three regularizers): the full method with the
 # ablations' schedule (tasks/train/ncd.yaml trains the shipped weights longer).
-data: ../../../data/real_robot_table
+data: ../../../data/train_scenes
 out: ../../../runs/ablation/ncd_reg
 epochs: 8
 lr: 0.001

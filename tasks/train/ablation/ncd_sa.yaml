@@ -1,6 +1,6 @@
 # Ablation (paper Table II): + NCD + L_sa only.
 # Same data, seed and schedule as tasks/train/ncd.yaml (the full method, + L_reg), fewer epochs.
-data: ../../../data/real_robot_table
+data: ../../../data/train_scenes
 out: ../../../runs/ablation/ncd_sa
 epochs: 8
 lr: 0.001
