@@ -146,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="override data (relative to the config)")
     p.add_argument("--out", default=None, help="override out (relative to the config)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this long")
+    p.add_argument("--init", default=None, help="override init (relative to the config)")
     p.add_argument("--install", type=Path, default=None, help="copy the final weights here")
 
     p = sub.add_parser("eval-ncd", help="NCD vs the exact collision labels on held-out shards")
@@ -159,11 +160,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument(
+        "--no-candidates",
+        action="store_true",
+        help="skip the detector-candidate evaluation (it rebuilds each scene)",
+    )
 
     p = sub.add_parser("figures-ncd", help="pictures like the paper's Figs. 4-6")
     p.add_argument("--data", type=Path, required=True, help="held-out shard folder")
-    p.add_argument("--split", default="test-seen", choices=["train", "test-seen", "test-novel"])
-    p.add_argument("--task", default="train_scenes", help="the task the shards came from")
     p.add_argument("--index", type=int, default=0, help="scene index in the folder")
     p.add_argument("--report", type=Path, default=None, help="a bench report.json (Fig. 6)")
     p.add_argument("--weights", type=Path, default=None)
@@ -256,6 +260,7 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             data=args.data,
             out=args.out,
             max_minutes=args.max_minutes,
+            init=args.init,
         )
         final = train(cfg, base, resume=args.resume)
         print(f"weights -> {final}")
@@ -276,11 +281,13 @@ def _dispatch(args: argparse.Namespace) -> int | None:
                 raise NcdBenchError(f"--split wants NAME=DIR, got '{item}'")
             splits[name] = Path(folder)
         model, _ = load_model(args.weights or default_weights())
-        evaluate_ncd(model, splits, args.out, max_scenes=args.max_scenes)
+        evaluate_ncd(
+            model, splits, args.out, max_scenes=args.max_scenes, candidates=not args.no_candidates
+        )
         print((args.out / "ncd_eval.md").read_text())
         return 0
     if args.command == "figures-ncd":
-        from ncd_bench.datagen import load_shard
+        from ncd_bench.datagen import load_shard, shard_collision_points
         from ncd_bench.models import figures
         from ncd_bench.models.network import load_model
         from ncd_bench.models.policy import default_weights
@@ -288,9 +295,9 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         model, _ = load_model(args.weights or default_weights())
         args.out.mkdir(parents=True, exist_ok=True)
         arrays = load_shard(args.data / f"scene_{args.index:05d}.npz")
-        summary: dict = {"scene": args.index, "split": args.split}
+        summary: dict = {"scene": args.index, "data": str(args.data)}
         summary["fig4"] = figures.score_maps(model, arrays, args.out / "fig4_scores.png")
-        truth = figures.shard_scene_points(args.task, args.split, args.index)
+        truth = shard_collision_points(args.data, args.index)
         summary["fig5_top20_collision_fraction"] = figures.collision_panels(
             model, arrays, truth, args.out / "fig5_collisions.png"
         )

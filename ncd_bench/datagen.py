@@ -117,7 +117,7 @@ from torch.utils.data import Dataset
 
 from ncd_bench.assets import ObjectAsset
 from ncd_bench.collision import grasp_collisions
-from ncd_bench.config import TaskConfig, load_task, plain_data
+from ncd_bench.config import TaskConfig, from_dict, load_task, plain_data
 from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
 from ncd_bench.gripper import MAX_WIDTH, ROBOTIQ_2F85, GripperSpec
@@ -130,7 +130,7 @@ from ncd_bench.labels import (
     line_mesh_hits,
 )
 from ncd_bench.perception import Camera
-from ncd_bench.scene import SceneGenerationError, generate_scene, load_task_assets
+from ncd_bench.scene import Scene, SceneGenerationError, generate_scene, load_task_assets
 
 __all__ = [
     "FORMAT_VERSION",
@@ -147,6 +147,8 @@ __all__ = [
     "point_labels",
     "sample_surface_grasps",
     "scene_seed",
+    "shard_collision_points",
+    "shard_scene",
     "split_task",
     "training_pool",
     "training_task",
@@ -1112,6 +1114,53 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     return arrays
+
+
+def _shard_recipe(folder: Path) -> tuple[TaskConfig, DatagenConfig, dict[int, dict[str, Any]]]:
+    path = Path(folder) / MANIFEST_NAME
+    if not path.is_file():
+        raise NcdBenchError(f"{folder}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
+    manifest = json.loads(path.read_text())
+    task = from_dict(TaskConfig, manifest["task"])
+    cfg = from_dict(DatagenConfig, manifest["config"])
+    if fingerprint(task, cfg) != manifest["fingerprint"]:
+        raise NcdBenchError(
+            f"{folder}: its manifest's task and config no longer give its fingerprint "
+            "(written by another version of ncd-bench); regenerate the shards"
+        )
+    return task, cfg, {int(s["index"]): s for s in manifest["shards"]}
+
+
+def shard_scene(folder: str | Path, index: int) -> Scene:
+    """The simulated scene of shard ``index`` of a datagen folder, rebuilt from its manifest.
+
+    Scenes are deterministic in (task, seed), so this is the scene the shard was captured
+    from: its complete geometry is the ground truth of the shard's collision labels.
+
+    Raises:
+        NcdBenchError: no manifest, no such shard, or a rebuilt scene with other objects.
+    """
+    task, cfg, shards = _shard_recipe(Path(folder))
+    if index not in shards:
+        raise NcdBenchError(f"{folder}: no shard {index}; shards: {sorted(shards)[:10]}...")
+    task = training_task(task, cfg)
+    scene = generate_scene(task, int(shards[index]["seed"]), training_pool(task))
+    names = [o.name for o in scene.objects]
+    if sorted(names) != sorted(shards[index]["objects"]):
+        raise NcdBenchError(
+            f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene {names}"
+        )
+    return scene
+
+
+def shard_collision_points(folder: str | Path, index: int) -> FloatArray:
+    """Complete geometry (object surfaces and table) of shard ``index``, as its NCD labels used."""
+    _, cfg, _ = _shard_recipe(Path(folder))
+    return SceneGeometry.from_scene(shard_scene(folder, index)).collision_points(
+        cfg.labels.collision_spacing,
+        table_margin=cfg.ncd_table_margin,
+        seed=cfg.labels.collision_seed,
+    )
 
 
 # --- the dataset -----------------------------------------------------------------------------

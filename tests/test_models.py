@@ -20,7 +20,7 @@ from ncd_bench.grasp import GraspBatch, rotations_torch
 from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
-from ncd_bench.models.losses import LossConfig, scene_loss
+from ncd_bench.models.losses import LossConfig, _ncd_pairs, scene_loss
 from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
 from ncd_bench.models.network import (
     ModelConfig,
@@ -187,6 +187,56 @@ def test_train_writes_curves_checkpoints_and_resumes(dataset: Path, tmp_path: Pa
     assert [int(r["epoch"]) for r in rows] == [1, 2]  # resumed at epoch 2, epoch 1 kept
     model, meta = load_model(final)
     assert meta["trained_epochs"] == 2 and meta["train_scenes"] == 1
+
+
+def test_ncd_pairs_mix_label_grasps_balanced(shard: dict[str, np.ndarray]) -> None:
+    cfg = replace(SMALL_LOSS, ncd_label_fraction=0.5)
+    grasps, collide = _ncd_pairs(shard, cfg, np.random.default_rng(0))
+    assert grasps.shape == (cfg.ncd_pairs, 9) and collide.shape == (cfg.ncd_pairs,)
+    n_label = cfg.ncd_pairs // 2
+    n_free = min(int((shard["label_collision"] == 0).sum()), n_label // 2)
+    labels = {tuple(g) for g in shard["label_grasps"]}
+    from_labels = np.array([tuple(g) in labels for g in grasps])
+    assert from_labels[:n_label].all()  # the label part comes first: free, then colliding
+    assert (collide[:n_free] == 0).all() and (collide[n_free:n_label] == 1).all()
+    only_ncd, _ = _ncd_pairs(shard, SMALL_LOSS, np.random.default_rng(0))
+    ncd = {tuple(g) for g in shard["ncd_grasps"]}
+    assert all(tuple(g) in ncd for g in only_ncd)  # fraction 0: the shard's NCD pairs only
+    with pytest.raises(ConfigError, match="ncd_label_fraction"):
+        LossConfig(ncd_label_fraction=1.5)
+
+
+def test_a_second_stage_starts_from_its_init_weights(dataset: Path, tmp_path: Path) -> None:
+    torch.manual_seed(3)
+    first = NCDGraspNet()
+    save_model(tmp_path / "stage1.pt", first, {"trained_epochs": 5})
+    cfg_path = tmp_path / "stage2.yaml"
+    cfg_path.write_text(
+        yaml.safe_dump(
+            {
+                "data": str(dataset),
+                "out": "run2",
+                "init": "stage1.pt",
+                "epochs": 1,
+                "lr": 1e-9,  # so the weights barely move: they must start at stage 1's
+                "val_scenes": 1,
+                "loss": {
+                    "num_points": 4096,
+                    "num_seeds": 64,
+                    "ncd_pairs": 512,
+                    "reg_seeds": 16,
+                    "ncd_label_fraction": 0.5,
+                },
+            }
+        )
+    )
+    cfg, base = load_train_config(cfg_path)
+    model, meta = load_model(train(cfg, base, progress=False))
+    assert meta["init"]["path"] == "stage1.pt" and meta["init"]["trained_epochs"] == 5
+    a = first.state_dict()
+    for k, v in model.state_dict().items():
+        if v.dtype.is_floating_point:
+            assert torch.allclose(v, a[k], atol=1e-5), k
 
 
 def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:

@@ -5,8 +5,18 @@ on held-out datagen shards (``ncd-bench datagen TASK --split test-seen`` / ``tes
 labels come from the complete scene geometry, the NCD sees only the observed (fused, noisy)
 cloud. For reference the same metrics are given for the exact check run on the *observed* cloud
 (what a policy without ground truth can compute: it misses what the cameras did not see).
-Positive class = *collides*. Metrics per split and per pair kind (surface grasps, near-misses):
-accuracy, balanced accuracy, precision, recall, AUROC.
+Positive class = *collides*. Metrics per split and per pair kind: accuracy, balanced accuracy,
+precision, recall, AUROC. Kinds:
+
+* ``surface``: the shards' grasps sampled around the observed surface (half of them collide);
+* ``near_miss``: the shards' near-miss pairs, a free and a colliding grasp at most 0.5 mm /
+  0.5 deg apart across the label's flip: below the cloud's resolution (3 mm voxels, mm noise),
+  so no detector on the observed cloud can tell them apart (they are there to teach the
+  boundary);
+* ``all``: both together, as training sees them;
+* ``candidates``: the grasps NCD judges in use, i.e. every candidate the detector proposes on
+  the shard's cloud (before NMS), labelled by the exact check on the complete geometry of the
+  scene, rebuilt from the shard's seed (:func:`~ncd_bench.datagen.shard_collision_points`).
 
 Speed (NCD against the exact check, full planning) is measured by ``bench/bench_ncd.py``.
 """
@@ -24,7 +34,7 @@ from scipy.stats import rankdata
 from tqdm import tqdm
 
 from ncd_bench.collision import grasp_collides
-from ncd_bench.datagen import load_shard
+from ncd_bench.datagen import load_shard, shard_collision_points
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import NCDGraspNet
 
@@ -84,6 +94,7 @@ def evaluate_ncd(
     out: Path | None = None,
     max_scenes: int | None = None,
     progress: bool = True,
+    candidates: bool = True,
 ) -> dict[str, Any]:
     """NCD vs the exact labels on held-out shards (module docstring).
 
@@ -92,6 +103,8 @@ def evaluate_ncd(
         splits: split name -> folder of datagen shards.
         out: write ``ncd_eval.json`` and ``ncd_eval.md`` here.
         max_scenes: at most this many shards per split.
+        candidates: also evaluate on the detector's candidates (rebuilds each scene, a few
+            seconds per shard).
     """
     results: dict[str, Any] = {}
     for split, folder in splits.items():
@@ -99,8 +112,11 @@ def evaluate_ncd(
         if not files:
             raise FileNotFoundError(f"no shards in {folder} for split {split}")
         truth, f_all, exact_obs, near = [], [], [], []
+        cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         for path in tqdm(files, desc=f"NCD eval {split}", disable=not progress, leave=False):
             a = load_shard(path)
+            if candidates:
+                cand.append(_candidate_pairs(model, a, Path(folder), int(path.stem.split("_")[1])))
             f = ncd_probabilities(model, a["points"], a["normals"], a["ncd_grasps"])
             truth.append(a["ncd_collision"] == 1)
             f_all.append(f)
@@ -117,6 +133,12 @@ def evaluate_ncd(
                 "ncd": binary_metrics(t[sel], 1.0 - f[sel]),
                 "exact_on_observed_cloud": binary_metrics(t[sel], e[sel].astype(np.float64)),
             }
+        if cand:
+            ct, cf, ce = (np.concatenate(x) for x in zip(*cand))
+            entry["candidates"] = {
+                "ncd": binary_metrics(ct, 1.0 - cf),
+                "exact_on_observed_cloud": binary_metrics(ct, ce.astype(np.float64)),
+            }
         results[split] = entry
     if out is not None:
         out = Path(out)
@@ -126,6 +148,20 @@ def evaluate_ncd(
     return results
 
 
+def _candidate_pairs(
+    model: NCDGraspNet, arrays: dict[str, np.ndarray], folder: Path, index: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(truth on the complete geometry, NCD f, exact check on the observed cloud) of every
+    candidate the detector proposes on a shard's cloud."""
+    plan = model.plan(arrays["points"], arrays["normals"], use_ncd=True)
+    grasps = plan.candidates
+    if len(grasps) == 0:
+        return np.zeros(0, bool), np.zeros(0), np.zeros(0, bool)
+    truth = grasp_collides(shard_collision_points(folder, index), grasps)
+    observed = grasp_collides(arrays["points"].astype(np.float64), grasps)
+    return truth, np.asarray(plan.f, dtype=np.float64), observed
+
+
 def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
     """The results of :func:`evaluate_ncd` as a Markdown table."""
     lines = [
@@ -133,7 +169,9 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for split, entry in results.items():
-        for kind in ("all", "surface", "near_miss"):
+        for kind in ("all", "surface", "near_miss", "candidates"):
+            if kind not in entry:
+                continue
             for det, label in (
                 ("ncd", "NCD f(z, G)"),
                 ("exact_on_observed_cloud", "exact C(P_obs, G)"),

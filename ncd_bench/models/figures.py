@@ -23,7 +23,7 @@ from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import FINGER_LENGTH, FINGER_WIDTH
 from ncd_bench.models.network import NCDGraspNet
 
-__all__ = ["collision_panels", "collision_rate_figure", "score_maps", "shard_scene_points"]
+__all__ = ["collision_panels", "collision_rate_figure", "score_maps"]
 
 
 def _plt():
@@ -121,28 +121,6 @@ def collision_panels(
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return stats
-
-
-def shard_scene_points(task_name: str, split: str, index: int) -> np.ndarray:
-    """Complete geometry (object surfaces and table, 3 mm) of datagen scene ``index`` of a split,
-    rebuilt from its seed: the ground truth of the exact check in :func:`collision_panels`."""
-    from ncd_bench.config import load_task
-    from ncd_bench.datagen import (
-        DatagenConfig,
-        scene_seed,
-        split_task,
-        training_pool,
-        training_task,
-    )
-    from ncd_bench.labels import SceneGeometry
-    from ncd_bench.scene import generate_scene
-
-    cfg = DatagenConfig()
-    task = training_task(split_task(load_task(task_name), split), cfg)
-    scene = generate_scene(task, scene_seed(task, index), training_pool(task))
-    return SceneGeometry.from_scene(scene).collision_points(
-        cfg.labels.collision_spacing, table_margin=cfg.ncd_table_margin
-    )
 
 
 def collision_rate_figure(report_path: Path, path: Path) -> dict[str, dict[str, float]]:

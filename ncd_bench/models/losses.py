@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ncd_bench.exceptions import ConfigError
 from ncd_bench.models.detector import OFFSET_SCALE, WIDTH_SCALE
 from ncd_bench.models.network import NCDGraspNet
 from ncd_bench.models.targets import GRASPNESS_SCALE, SceneTargets
@@ -53,6 +54,12 @@ class LossConfig:
         graspable_seed_fraction: Seeds drawn among points of positive graspness (the rest
             among all object points).
         ncd_pairs: NCD pairs per scene and step.
+        ncd_label_fraction: Share of those pairs drawn from the shard's analytic label grasps
+            (``label_grasps`` / ``label_collision``, the same exact C(P, G) on the complete
+            geometry), half colliding and half free where the scene has enough of each; the
+            rest are the shard's NCD pairs (surface grasps and near-misses). The label grasps
+            are what the detector imitates, so they look like the candidates NCD judges at
+            inference, which the surface grasps (random widths, depths and offsets) do not.
         reg_seeds: Seeds whose predicted grasps get the regularizers.
     """
 
@@ -66,7 +73,38 @@ class LossConfig:
     num_seeds: int = 256
     graspable_seed_fraction: float = 0.7
     ncd_pairs: int = 2048
+    ncd_label_fraction: float = 0.0
     reg_seeds: int = 48
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ncd_label_fraction <= 1.0:
+            raise ConfigError(
+                f"loss.ncd_label_fraction: must be in [0, 1], got {self.ncd_label_fraction}"
+            )
+
+
+def _ncd_pairs(
+    arrays: dict[str, np.ndarray], cfg: LossConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """This step's NCD training grasps ``(P, 9)`` and their collision flags ``(P,)``."""
+    n_label = int(round(cfg.ncd_pairs * cfg.ncd_label_fraction))
+    picks_g, picks_c = [], []
+    if n_label:
+        colliding = arrays["label_collision"] == 1
+        free_i, coll_i = np.flatnonzero(~colliding), np.flatnonzero(colliding)
+        n_free = min(len(free_i), n_label // 2)
+        n_coll = min(len(coll_i), n_label - n_free)  # few free labels: more colliding ones
+        pick = np.concatenate(
+            [rng.choice(free_i, n_free, replace=False), rng.choice(coll_i, n_coll, replace=False)]
+        )
+        picks_g.append(arrays["label_grasps"][pick])
+        picks_c.append(arrays["label_collision"][pick])
+    k_all = len(arrays["ncd_grasps"])
+    n_ncd = min(cfg.ncd_pairs - sum(len(c) for c in picks_c), k_all)
+    pick = rng.choice(k_all, n_ncd, replace=False)
+    picks_g.append(arrays["ncd_grasps"][pick])
+    picks_c.append(arrays["ncd_collision"][pick])
+    return np.concatenate(picks_g), np.concatenate(picks_c)
 
 
 def _sample_seeds(
@@ -159,10 +197,9 @@ def scene_loss(
 
     # --- L_collision (eq. 6) ------------------------------------------------------------------
     if cfg.use_collision:
-        k_all = len(arrays["ncd_grasps"])
-        pick = rng.choice(k_all, min(cfg.ncd_pairs, k_all), replace=False)
-        g = torch.from_numpy(arrays["ncd_grasps"][pick].astype(np.float32)).to(device)
-        free = torch.from_numpy(1.0 - arrays["ncd_collision"][pick].astype(np.float32)).to(device)
+        grasps_np, collide_np = _ncd_pairs(arrays, cfg, rng)
+        g = torch.from_numpy(grasps_np.astype(np.float32)).to(device)
+        free = torch.from_numpy(1.0 - collide_np.astype(np.float32)).to(device)
         logits = model.ncd(fields, g)
         out["collision"] = F.binary_cross_entropy_with_logits(logits, free)
         with torch.no_grad():

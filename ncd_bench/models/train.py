@@ -38,7 +38,13 @@ from ncd_bench.config import ConfigError, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.models.losses import LossConfig, scene_loss
-from ncd_bench.models.network import ModelConfig, NCDGraspNet, config_hash, save_model
+from ncd_bench.models.network import (
+    ModelConfig,
+    NCDGraspNet,
+    config_hash,
+    load_model,
+    save_model,
+)
 from ncd_bench.models.targets import SceneTargets
 
 __all__ = ["TrainConfig", "load_train_config", "train"]
@@ -85,6 +91,8 @@ class TrainConfig:
         threads: CPU threads of torch.
         max_minutes: Stop (with a checkpoint, resumable) after this much wall time (None: no
             limit).
+        init: Weights to start from (a ``model.pt`` of the same architecture, relative to the
+            config): a second training stage. None: fresh weights from ``seed``.
     """
 
     data: str
@@ -102,6 +110,7 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int = 2
     max_minutes: float | None = None
+    init: str | None = None
 
     def __post_init__(self) -> None:
         if self.epochs < 1:
@@ -274,6 +283,10 @@ def train(
     train_scenes = scenes[: len(scenes) - cfg.val_scenes]
     torch.manual_seed(cfg.seed)
     model = NCDGraspNet(cfg.model).to(device)
+    init_meta = None
+    if cfg.init is not None:
+        init_model, init_meta = load_model(base / cfg.init, expected=cfg.model)
+        model.load_state_dict(init_model.state_dict())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     total_steps = cfg.epochs * len(train_scenes)
     start_epoch, elapsed = 0, 0.0
@@ -370,6 +383,12 @@ def train(
         "train_scenes": len(train_scenes),
         "val_scenes": len(val),
         "data": {k: manifest.get(k) for k in ("task", "fingerprint", "novel_objects", "totals")},
+        "init": None
+        if init_meta is None
+        else {
+            "path": cfg.init,
+            **{k: init_meta.get(k) for k in ("trained_epochs", "train_config")},
+        },
         "train_config": cfg.to_dict(),
         "final_metrics": {k: float(v) for k, v in last.items() if v not in ("", None)},
     }
