@@ -1,6 +1,7 @@
-# Training of the shipped NCD grasp network (make train): data from
+# First training stage of the shipped NCD grasp network (make train; the second stage,
+# tasks/train/ncd_stage2.yaml, starts from its weights). Data from
 #   ncd-bench datagen train_scenes --scenes 160 --out data/train_scenes
-# (the task's non-novel procedural objects; paths below are relative to this file).
+# (the training piles' non-novel procedural objects; paths below are relative to this file).
 # Every key is a field of ncd_bench.models.train.TrainConfig; model and loss take the
 # defaults of ModelConfig / LossConfig (the paper's eq. 16 weights) unless set here.
 data: ../../data/train_scenes
