@@ -7,7 +7,7 @@ objects:
   # that fit it, i.e. that some policy lifts in >= 80% of 20 drops alone on the table.
   # Measured by
   #   ncd-bench object-fit real_robot_table --policy oracle --policy ncd --drops 20 --out out/object_fit
-  # Left out (share of drops lifted): wrench 5%, box_sugar 40%, box_cracker 50%, box_pudding 60%,
+  # Left out (share of drops lifted): wrench 0%, box_sugar 30%, box_cracker 40%, box_pudding 40%,
   # bowl 70% (flat boxes wider than the 85 mm stroke in every direction from above; a wrench
   # too flat for the fingertips; a bowl upside down). The pile and packed tasks keep them.
   # For YCB, measure the imported set the same way (--set ycb) and write a task that names the
