@@ -13,13 +13,15 @@ import torch
 import yaml
 from conftest import light_datagen_config
 
+from ncd_bench.collision import grasp_collides
 from ncd_bench.config import ConfigError, load_task
-from ncd_bench.datagen import generate_dataset, load_shard
+from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points, shard_scene
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch, rotations_torch
 from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
+from ncd_bench.models.evaluate import evaluate_ncd, ncd_eval_markdown
 from ncd_bench.models.losses import LossConfig, _ncd_pairs, scene_loss
 from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
 from ncd_bench.models.network import (
@@ -237,6 +239,31 @@ def test_a_second_stage_starts_from_its_init_weights(dataset: Path, tmp_path: Pa
     for k, v in model.state_dict().items():
         if v.dtype.is_floating_point:
             assert torch.allclose(v, a[k], atol=1e-5), k
+
+
+def test_shard_scene_is_rebuilt_with_the_geometry_of_its_labels(
+    dataset: Path, shard: dict[str, np.ndarray], tmp_path: Path
+) -> None:
+    # The rebuilt scene's complete geometry gives back the shard's exact NCD labels.
+    truth = shard_collision_points(dataset, 0)
+    grasps = GraspBatch.from_array(shard["ncd_grasps"])
+    assert np.array_equal(grasp_collides(truth, grasps), shard["ncd_collision"] == 1)
+    with pytest.raises(NcdBenchError, match="no shard 7"):
+        shard_scene(dataset, 7)
+    with pytest.raises(NcdBenchError, match="manifest.json"):
+        shard_scene(tmp_path, 0)
+
+
+def test_evaluate_ncd_reports_every_kind_of_grasp(dataset: Path) -> None:
+    torch.manual_seed(0)
+    results = evaluate_ncd(NCDGraspNet().eval(), {"seen": dataset}, max_scenes=1, progress=False)
+    entry = results["seen"]
+    assert entry["scenes"] == 1
+    for kind in ("all", "surface", "near_miss", "candidates"):
+        for det in ("ncd", "exact_on_observed_cloud"):
+            m = entry[kind][det]
+            assert m["n"] > 0 and 0.0 <= m["accuracy"] <= 1.0, (kind, det)
+    assert "candidates" in ncd_eval_markdown(results)
 
 
 def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:
