@@ -75,10 +75,15 @@ def test_bad_input_is_a_clear_error(tmp_path: Path, kwargs: dict, message: str) 
 
 
 def test_benchmark_and_training_piles_share_placement_robot_and_camera() -> None:
-    # The training scenes must look like the benchmark's; only the object pool differs.
+    # The training scenes and the YCB variant must look like the benchmark's; only the object
+    # pool differs.
     bench, train = load_task("real_robot_table"), load_task("train_scenes")
+    ycb = load_task("real_robot_table_ycb")
     for section in ("placement", "robot", "camera"):
         assert getattr(bench, section) == getattr(train, section), section
+        assert getattr(bench, section) == getattr(ycb, section), section
+    assert bench.protocol == ycb.protocol
+    assert ycb.objects.set == "ycb" and set(ycb.objects.novel) == set(ycb.objects.names or ())
     assert bench.objects.set == "procedural" and train.objects.names is None
     assert set(bench.objects.names or ()) < set(procedural_names())
     assert bench.objects.novel == train.objects.novel
