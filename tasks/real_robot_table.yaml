@@ -10,8 +10,7 @@ objects:
   # Left out (share of drops lifted): wrench 0%, box_sugar 30%, box_cracker 40%, box_pudding 40%,
   # bowl 70% (flat boxes wider than the 85 mm stroke in every direction from above; a wrench
   # too flat for the fingertips; a bowl upside down). The pile and packed tasks keep them.
-  # For YCB, measure the imported set the same way (--set ycb) and write a task that names the
-  # objects that fit.
+  # For YCB: tasks/real_robot_table_ycb.yaml, measured the same way (--set ycb).
   set: procedural
   names: [ball_large, ball_small, ball_tennis, banana, blob_flat, blob_long, blob_round,
           block_wood, bottle_mustard, bottle_water, box_gelatin, box_small, can_drink, can_soup,
