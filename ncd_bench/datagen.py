@@ -1131,16 +1131,8 @@ def _shard_recipe(folder: Path) -> tuple[TaskConfig, DatagenConfig, dict[int, di
     return task, cfg, {int(s["index"]): s for s in manifest["shards"]}
 
 
-def shard_scene(folder: str | Path, index: int) -> Scene:
-    """The simulated scene of shard ``index`` of a datagen folder, rebuilt from its manifest.
-
-    Scenes are deterministic in (task, seed), so this is the scene the shard was captured
-    from: its complete geometry is the ground truth of the shard's collision labels.
-
-    Raises:
-        NcdBenchError: no manifest, no such shard, or a rebuilt scene with other objects.
-    """
-    task, cfg, shards = _shard_recipe(Path(folder))
+def _rebuild_shard_scene(folder: Path, index: int) -> tuple[Scene, DatagenConfig]:
+    task, cfg, shards = _shard_recipe(folder)
     if index not in shards:
         raise NcdBenchError(f"{folder}: no shard {index}; shards: {sorted(shards)[:10]}...")
     task = training_task(task, cfg)
@@ -1150,13 +1142,25 @@ def shard_scene(folder: str | Path, index: int) -> Scene:
         raise NcdBenchError(
             f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene {names}"
         )
-    return scene
+    return scene, cfg
+
+
+def shard_scene(folder: str | Path, index: int) -> Scene:
+    """The simulated scene of shard ``index`` of a datagen folder, rebuilt from its manifest.
+
+    Scenes are deterministic in (task, seed), so this is the scene the shard was captured
+    from: its complete geometry is the ground truth of the shard's collision labels.
+
+    Raises:
+        NcdBenchError: no manifest, no such shard, or a rebuilt scene with other objects.
+    """
+    return _rebuild_shard_scene(Path(folder), index)[0]
 
 
 def shard_collision_points(folder: str | Path, index: int) -> FloatArray:
     """Complete geometry (object surfaces and table) of shard ``index``, as its NCD labels used."""
-    _, cfg, _ = _shard_recipe(Path(folder))
-    return SceneGeometry.from_scene(shard_scene(folder, index)).collision_points(
+    scene, cfg = _rebuild_shard_scene(Path(folder), index)
+    return SceneGeometry.from_scene(scene).collision_points(
         cfg.labels.collision_spacing,
         table_margin=cfg.ncd_table_margin,
         seed=cfg.labels.collision_seed,
