@@ -15,7 +15,8 @@ its drops end lifted by some policy. ``ncd-bench object-fit TASK`` runs it; the 
 ``real_robot_table`` draws from the objects that fit (the measured table is in its YAML).
 
 Results are appended to ``OUT/drops.jsonl`` as they come, so a cut-off run resumes where it
-stopped; ``OUT/object_fit.json`` and ``OUT/object_fit.md`` hold the summary.
+stopped (``OUT/fit_config.json`` records the task and attempt count; a run with others refuses
+that folder); ``OUT/object_fit.json`` and ``OUT/object_fit.md`` hold the summary.
 """
 
 from __future__ import annotations
@@ -110,6 +111,15 @@ def measure_object_fit(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    # Drops on disk are only reused under the same task and attempts (objects, policies and the
+    # drop count may change between runs; each drop is keyed by them).
+    recipe = {"task": task.to_dict(), "attempts": attempts}
+    recipe_path = out / "fit_config.json"
+    if recipe_path.is_file() and json.loads(recipe_path.read_text()) != recipe:
+        raise NcdBenchError(
+            f"{out} holds drops of another task or attempt count ({recipe_path}); use another out"
+        )
+    recipe_path.write_text(json.dumps(recipe, indent=1) + "\n")
     drops_path = out / "drops.jsonl"
     rows = [
         r

@@ -46,6 +46,21 @@ def test_a_block_fits_and_is_measured_resumably(tmp_path: Path) -> None:
     assert (tmp_path / "drops.jsonl").read_text().splitlines() == lines
 
 
+def test_drops_of_another_attempt_count_are_not_mixed_in(tmp_path: Path) -> None:
+    measure_object_fit(
+        "real_robot_table", tmp_path, names=["block_wood"], drops=1, attempts=1, progress=False
+    )
+    with pytest.raises(NcdBenchError, match="another task or attempt count"):
+        measure_object_fit(
+            "real_robot_table",
+            tmp_path,
+            names=["block_wood"],
+            drops=1,
+            attempts=2,
+            progress=False,
+        )
+
+
 def test_a_sugar_box_lying_flat_has_no_grasp_that_fits_the_stroke() -> None:
     # Drop 1 lands on its 89 x 175 mm face, 38 mm tall: wider than the 85 mm stroke from above,
     # and no finger gets below it; the oracle (true meshes) finds no grasp. On its side (drop 0)
