@@ -24,41 +24,29 @@ def test_single_object_task_has_one_named_object_and_its_own_seeds() -> None:
     assert task.protocol.seed == SEED_BASE
 
 
-def test_a_block_fits_and_is_measured_resumably(tmp_path: Path) -> None:
-    def run() -> dict:
-        return measure_object_fit(
-            "real_robot_table",
-            tmp_path,
-            names=["block_wood"],
-            drops=1,
-            attempts=2,
-            progress=False,
-        )
+def _fit_block(out: Path, attempts: int = 2) -> dict:
+    """One drop of block_wood, oracle only."""
+    return measure_object_fit(
+        "real_robot_table", out, names=["block_wood"], drops=1, attempts=attempts, progress=False
+    )
 
-    result = run()
+
+def test_a_block_fits_and_is_measured_resumably(tmp_path: Path) -> None:
+    result = _fit_block(tmp_path)
     assert result["objects"]["block_wood"]["lifted"] == 1
     assert result["objects"]["block_wood"]["lifted_by"] == {"oracle": 1}
     assert result["fit"] == ["block_wood"] and result["unfit"] == []
     assert "| block_wood |" in (tmp_path / "object_fit.md").read_text()
     # Resume: every drop is on disk, so a second call runs nothing and gives the same result.
     lines = (tmp_path / "drops.jsonl").read_text().splitlines()
-    assert run()["objects"] == json.loads(json.dumps(result["objects"]))
+    assert _fit_block(tmp_path)["objects"] == json.loads(json.dumps(result["objects"]))
     assert (tmp_path / "drops.jsonl").read_text().splitlines() == lines
 
 
 def test_drops_of_another_attempt_count_are_not_mixed_in(tmp_path: Path) -> None:
-    measure_object_fit(
-        "real_robot_table", tmp_path, names=["block_wood"], drops=1, attempts=1, progress=False
-    )
+    _fit_block(tmp_path, attempts=1)
     with pytest.raises(NcdBenchError, match="another task or attempt count"):
-        measure_object_fit(
-            "real_robot_table",
-            tmp_path,
-            names=["block_wood"],
-            drops=1,
-            attempts=2,
-            progress=False,
-        )
+        _fit_block(tmp_path, attempts=2)
 
 
 def test_a_sugar_box_lying_flat_has_no_grasp_that_fits_the_stroke() -> None:
