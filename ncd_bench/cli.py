@@ -149,6 +149,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", default=None, help="override init (relative to the config)")
     p.add_argument("--install", type=Path, default=None, help="copy the final weights here")
 
+    p.add_argument(
+        "--candidates", default=None, help="override candidates (relative to the config)"
+    )
+
+    p = sub.add_parser(
+        "mine", help="the detector's candidates on datagen shards, with exact collision labels"
+    )
+    p.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    p.add_argument("--data", type=Path, required=True, help="datagen shard folder")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+
     p = sub.add_parser("eval-ncd", help="NCD vs the exact collision labels on held-out shards")
     p.add_argument(
         "--split",
@@ -261,6 +274,7 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             out=args.out,
             max_minutes=args.max_minutes,
             init=args.init,
+            candidates=args.candidates,
         )
         final = train(cfg, base, resume=args.resume)
         print(f"weights -> {final}")
@@ -268,6 +282,20 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             args.install.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(final, args.install)
             print(f"installed -> {args.install}")
+        return 0
+    if args.command == "mine":
+        import torch
+
+        from ncd_bench.models.mining import mine_candidates
+        from ncd_bench.models.policy import default_weights
+
+        torch.set_num_threads(args.threads)
+        mined = mine_candidates(
+            args.weights or default_weights(), args.data, args.out, max_scenes=args.max_scenes
+        )
+        n = sum(s["candidates"] for s in mined["scenes"].values())
+        c = sum(s["colliding"] for s in mined["scenes"].values())
+        print(f"{len(mined['scenes'])} scenes, {n} candidates ({c} colliding) -> {args.out}")
         return 0
     if args.command == "eval-ncd":
         from ncd_bench.models.evaluate import evaluate_ncd

@@ -43,6 +43,7 @@ many grasp batches pays for it once.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
@@ -64,6 +65,7 @@ __all__ = [
     "grasp_collides",
     "grasp_collisions",
     "grasp_collisions_torch",
+    "grown_gsr",
     "gsr_counts",
     "gsr_counts_torch",
 ]
@@ -1075,6 +1077,29 @@ def grasp_collides(
     return grasp_collisions(points, grasps, spec) > threshold
 
 
+def grown_gsr(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[GraspBatch, GripperSpec]:
+    """The grasps and spec whose GSR is the given one grown by ``grow`` [m] on every face (< 0:
+    shrunk).
+
+    In the grasp frame the GSR is ``|z| < h/2``, ``|y| <= w/2 + w_f``, ``d - L - b - a <= x <=
+    d`` minus the closing region ``x > d - L``, ``|y| < w/2`` (module docstring);
+    ``w - 2g``, ``d + g``, ``w_f + 2g``, ``h + 2g``, ``a + 2g`` move each of those faces ``g``
+    outwards.
+    """
+    if grow == 0.0:
+        return grasps, spec
+    a = grasps.to_array()
+    a[:, 7] = np.maximum(a[:, 7] - 2 * grow, 0.0)
+    a[:, 8] += grow
+    grown = dataclasses.replace(
+        spec,
+        finger_width=spec.finger_width + 2 * grow,
+        height=spec.height + 2 * grow,
+        approach_distance=spec.approach_distance + 2 * grow,
+    )
+    return GraspBatch.from_array(a), grown
+
+
 def empty_grasps(
     points: PointIndex | npt.ArrayLike,
     grasps: GraspBatch | npt.ArrayLike,
@@ -1158,7 +1183,15 @@ def gsr_counts_torch(
         nb, gt = gi.shape
         w = maps.index_select(0, gi.reshape(-1)).view(nb, gt, 3, 4).transpose(1, 2)
         p = points_h.index_select(1, pi.reshape(-1)).view(4, nb, -1).transpose(0, 1)
-        q = torch.bmm(w.reshape(nb, 3 * gt, 4), p).view(nb, 3, gt, -1)
+        # The affine map term by term, not torch.bmm: BLAS picks its kernel (FMA or not,
+        # summation order) by shape, so a point within round-off of a face could count
+        # differently in the culled and the dense plan; elementwise ops round the same always.
+        w = w.reshape(nb, 3 * gt, 4)
+        q = w[:, :, 0:1] * p[:, 0:1, :]
+        q += w[:, :, 1:2] * p[:, 1:2, :]
+        q += w[:, :, 2:3] * p[:, 2:3, :]
+        q += w[:, :, 3:4]  # the homogeneous 1 (the padding point is NaN through x, y, z)
+        q = q.view(nb, 3, gt, -1)
         x = q[:, 0]
         yz = q[:, 1:].abs_()
         y, z = yz[:, 0], yz[:, 1]

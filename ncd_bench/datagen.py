@@ -116,7 +116,7 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
 from ncd_bench.assets import ObjectAsset
-from ncd_bench.collision import grasp_collisions
+from ncd_bench.collision import grasp_collisions, grown_gsr
 from ncd_bench.config import TaskConfig, from_dict, load_task, plain_data
 from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
@@ -416,7 +416,9 @@ class _ExactCollider:
 
     def __call__(self, grasps: F32Array, grow: float = 0.0) -> BoolArray:
         """``C(P, G) > 0`` of ``(M, 9)`` grasps, the GSR grown by ``grow`` [m] (< 0: shrunk)."""
-        batch, spec = _grown(GraspBatch.from_array(np.asarray(grasps, np.float64)), self.spec, grow)
+        batch, spec = grown_gsr(
+            GraspBatch.from_array(np.asarray(grasps, np.float64)), self.spec, grow
+        )
         hit = np.zeros(len(batch), dtype=bool)
         self.evaluated += len(batch)
         if len(batch) == 0:
@@ -443,28 +445,6 @@ class _ExactCollider:
         if colliding:
             return self(grasps, -margin)
         return ~self(grasps, margin)
-
-
-def _grown(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[GraspBatch, GripperSpec]:
-    """The grasps and spec whose GSR is the given one grown by ``grow`` on every face.
-
-    In the grasp frame the GSR is ``|z| < h/2``, ``|y| <= w/2 + w_f``, ``d - L - b - a <= x <=
-    d`` minus the closing region ``x > d - L``, ``|y| < w/2`` (:mod:`ncd_bench.collision`);
-    ``w - 2g``, ``d + g``, ``w_f + 2g``, ``h + 2g``, ``a + 2g`` move each of those faces ``g``
-    outwards.
-    """
-    if grow == 0.0:
-        return grasps, spec
-    a = grasps.to_array()
-    a[:, 7] = np.maximum(a[:, 7] - 2 * grow, 0.0)
-    a[:, 8] += grow
-    grown = dataclasses.replace(
-        spec,
-        finger_width=spec.finger_width + 2 * grow,
-        height=spec.height + 2 * grow,
-        approach_distance=spec.approach_distance + 2 * grow,
-    )
-    return GraspBatch.from_array(a), grown
 
 
 # --- per-point labels ------------------------------------------------------------------------

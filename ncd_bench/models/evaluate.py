@@ -16,7 +16,13 @@ precision, recall, AUROC. Kinds:
 * ``all``: both together, as training sees them;
 * ``candidates``: the grasps NCD judges in use, i.e. every candidate the detector proposes on
   the shard's cloud (before NMS), labelled by the exact check on the complete geometry of the
-  scene, rebuilt from the shard's seed (:func:`~ncd_bench.datagen.shard_collision_points`).
+  scene, rebuilt from the shard's seed (:func:`~ncd_bench.datagen.shard_collision_points`);
+* ``candidates_clear_1mm`` / ``_2mm``: those candidates whose label is not decided within 1 / 2
+  mm of the gripper's surface, i.e. that keep it with the GSR shrunk (colliding ones) or grown
+  (free ones) by that much on every face (:func:`~ncd_bench.collision.grown_gsr`). The cloud's
+  depth noise is about 1 mm (sigma) at the cameras' range and its voxels are 3 mm, so a
+  collision of a millimetre or a clearance of one is below what the observation can show;
+  these rows say how much of the candidates' error lies there.
 
 Speed (NCD against the exact check, full planning) is measured by ``bench/bench_ncd.py``.
 """
@@ -33,12 +39,16 @@ import torch
 from scipy.stats import rankdata
 from tqdm import tqdm
 
-from ncd_bench.collision import grasp_collides
+from ncd_bench.collision import grasp_collides, grown_gsr
 from ncd_bench.datagen import load_shard, shard_collision_points
 from ncd_bench.grasp import GraspBatch
+from ncd_bench.gripper import ROBOTIQ_2F85
 from ncd_bench.models.network import NCDGraspNet
 
-__all__ = ["binary_metrics", "evaluate_ncd", "ncd_probabilities"]
+__all__ = ["CLEAR_MARGINS", "binary_metrics", "evaluate_ncd", "ncd_probabilities"]
+
+#: Margins [m] of the ``candidates_clear_*`` rows (module docstring).
+CLEAR_MARGINS = (0.001, 0.002)
 
 
 def binary_metrics(
@@ -134,11 +144,15 @@ def evaluate_ncd(
                 "exact_on_observed_cloud": binary_metrics(t[sel], e[sel].astype(np.float64)),
             }
         if cand:
-            ct, cf, ce = (np.concatenate(x) for x in zip(*cand))
-            entry["candidates"] = {
-                "ncd": binary_metrics(ct, 1.0 - cf),
-                "exact_on_observed_cloud": binary_metrics(ct, ce.astype(np.float64)),
-            }
+            ct, cf, ce, *clear = (np.concatenate(x) for x in zip(*cand))
+            for kind, sel in [("candidates", np.ones_like(ct))] + [
+                (f"candidates_clear_{round(1000 * m)}mm", c)
+                for m, c in zip(CLEAR_MARGINS, clear, strict=True)
+            ]:
+                entry[kind] = {
+                    "ncd": binary_metrics(ct[sel], 1.0 - cf[sel]),
+                    "exact_on_observed_cloud": binary_metrics(ct[sel], ce[sel].astype(np.float64)),
+                }
         results[split] = entry
     if out is not None:
         out = Path(out)
@@ -150,16 +164,25 @@ def evaluate_ncd(
 
 def _candidate_pairs(
     model: NCDGraspNet, arrays: dict[str, np.ndarray], folder: Path, index: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(truth on the complete geometry, NCD f, exact check on the observed cloud) of every
-    candidate the detector proposes on a shard's cloud."""
+) -> tuple[np.ndarray, ...]:
+    """(truth on the complete geometry, NCD f, exact check on the observed cloud, then one
+    "label clear of the boundary" mask per :data:`CLEAR_MARGINS`) of every candidate the
+    detector proposes on a shard's cloud."""
     plan = model.plan(arrays["points"], arrays["normals"], use_ncd=True)
     grasps = plan.candidates
     if len(grasps) == 0:
-        return np.zeros(0, bool), np.zeros(0), np.zeros(0, bool)
-    truth = grasp_collides(shard_collision_points(folder, index), grasps)
+        return (np.zeros(0, bool), np.zeros(0), np.zeros(0, bool)) + tuple(
+            np.zeros(0, bool) for _ in CLEAR_MARGINS
+        )
+    complete = shard_collision_points(folder, index)
+    truth = grasp_collides(complete, grasps)
     observed = grasp_collides(arrays["points"].astype(np.float64), grasps)
-    return truth, np.asarray(plan.f, dtype=np.float64), observed
+    clear = []
+    for margin in CLEAR_MARGINS:
+        shrunk = grasp_collides(complete, *grown_gsr(grasps, ROBOTIQ_2F85, -margin))
+        grown = grasp_collides(complete, *grown_gsr(grasps, ROBOTIQ_2F85, margin))
+        clear.append(np.where(truth, shrunk, ~grown))
+    return (truth, np.asarray(plan.f, dtype=np.float64), observed, *clear)
 
 
 def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
@@ -169,7 +192,9 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for split, entry in results.items():
-        for kind in ("all", "surface", "near_miss", "candidates"):
+        for kind in ("all", "surface", "near_miss", "candidates") + tuple(
+            f"candidates_clear_{round(1000 * m)}mm" for m in CLEAR_MARGINS
+        ):
             if kind not in entry:
                 continue
             for det, label in (

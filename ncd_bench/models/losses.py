@@ -60,6 +60,9 @@ class LossConfig:
             rest are the shard's NCD pairs (surface grasps and near-misses). The label grasps
             are what the detector imitates, so they look like the candidates NCD judges at
             inference, which the surface grasps (random widths, depths and offsets) do not.
+        ncd_candidate_fraction: Share drawn from the detector's own mined candidates
+            (:mod:`ncd_bench.models.mining`; ``cand_grasps`` / ``cand_collision``, needs
+            ``TrainConfig.candidates``), balanced the same way.
         reg_seeds: Seeds whose predicted grasps get the regularizers.
     """
 
@@ -74,31 +77,49 @@ class LossConfig:
     graspable_seed_fraction: float = 0.7
     ncd_pairs: int = 2048
     ncd_label_fraction: float = 0.0
+    ncd_candidate_fraction: float = 0.0
     reg_seeds: int = 48
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.ncd_label_fraction <= 1.0:
+        for name in ("ncd_label_fraction", "ncd_candidate_fraction"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"loss.{name}: must be in [0, 1], got {value}")
+        if self.ncd_label_fraction + self.ncd_candidate_fraction > 1.0:
             raise ConfigError(
-                f"loss.ncd_label_fraction: must be in [0, 1], got {self.ncd_label_fraction}"
+                "loss.ncd_label_fraction + loss.ncd_candidate_fraction: must be <= 1, got "
+                f"{self.ncd_label_fraction + self.ncd_candidate_fraction}"
             )
+
+
+def _balanced(collision: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``n`` pairs, half free and half colliding where there are enough of each."""
+    colliding = collision == 1
+    free_i, coll_i = np.flatnonzero(~colliding), np.flatnonzero(colliding)
+    n_free = min(len(free_i), n // 2)
+    n_coll = min(len(coll_i), n - n_free)  # few free ones: more colliding ones
+    return np.concatenate(
+        [rng.choice(free_i, n_free, replace=False), rng.choice(coll_i, n_coll, replace=False)]
+    )
 
 
 def _ncd_pairs(
     arrays: dict[str, np.ndarray], cfg: LossConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """This step's NCD training grasps ``(P, 9)`` and their collision flags ``(P,)``."""
-    n_label = int(round(cfg.ncd_pairs * cfg.ncd_label_fraction))
     picks_g, picks_c = [], []
-    if n_label:
-        colliding = arrays["label_collision"] == 1
-        free_i, coll_i = np.flatnonzero(~colliding), np.flatnonzero(colliding)
-        n_free = min(len(free_i), n_label // 2)
-        n_coll = min(len(coll_i), n_label - n_free)  # few free labels: more colliding ones
-        pick = np.concatenate(
-            [rng.choice(free_i, n_free, replace=False), rng.choice(coll_i, n_coll, replace=False)]
-        )
-        picks_g.append(arrays["label_grasps"][pick])
-        picks_c.append(arrays["label_collision"][pick])
+    for prefix, name in (("label", "ncd_label_fraction"), ("cand", "ncd_candidate_fraction")):
+        n = int(round(cfg.ncd_pairs * getattr(cfg, name)))
+        if not n:
+            continue
+        if f"{prefix}_grasps" not in arrays:
+            raise ConfigError(
+                f"loss.{name} > 0, but the scene has no {prefix}_grasps (mined candidates "
+                "come with TrainConfig.candidates)"
+            )
+        pick = _balanced(arrays[f"{prefix}_collision"], n, rng)
+        picks_g.append(arrays[f"{prefix}_grasps"][pick])
+        picks_c.append(arrays[f"{prefix}_collision"][pick])
     k_all = len(arrays["ncd_grasps"])
     n_ncd = min(cfg.ncd_pairs - sum(len(c) for c in picks_c), k_all)
     pick = rng.choice(k_all, n_ncd, replace=False)

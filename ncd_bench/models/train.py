@@ -38,6 +38,7 @@ from ncd_bench.config import ConfigError, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.models.losses import LossConfig, scene_loss
+from ncd_bench.models.mining import load_mined
 from ncd_bench.models.network import (
     ModelConfig,
     NCDGraspNet,
@@ -93,6 +94,8 @@ class TrainConfig:
             limit).
         init: Weights to start from (a ``model.pt`` of the same architecture, relative to the
             config): a second training stage. None: fresh weights from ``seed``.
+        candidates: Folder of mined candidates of ``data`` (``ncd-bench mine``, relative to
+            the config), for ``loss.ncd_candidate_fraction``. None: none.
     """
 
     data: str
@@ -111,6 +114,7 @@ class TrainConfig:
     threads: int = 2
     max_minutes: float | None = None
     init: str | None = None
+    candidates: str | None = None
 
     def __post_init__(self) -> None:
         if self.epochs < 1:
@@ -119,6 +123,11 @@ class TrainConfig:
             raise ConfigError("lr: must be > 0")
         if self.val_scenes < 0:
             raise ConfigError("val_scenes: must be >= 0")
+        if self.loss.ncd_candidate_fraction > 0 and self.candidates is None:
+            raise ConfigError(
+                "loss.ncd_candidate_fraction > 0 needs candidates: a folder of mined candidates "
+                "(ncd-bench mine)"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data."""
@@ -154,7 +163,7 @@ def _device(name: str) -> torch.device:
 
 
 def _load_scenes(
-    data: Path, cfg: TrainConfig
+    data: Path, cfg: TrainConfig, candidates: Path | None = None
 ) -> tuple[list[tuple[str, dict[str, np.ndarray], SceneTargets]], dict[str, Any]]:
     manifest_path = data / MANIFEST_NAME
     if not manifest_path.is_file():
@@ -170,9 +179,15 @@ def _load_scenes(
         raise NcdBenchError(
             f"{data}: {len(names)} shards, need more than val_scenes = {cfg.val_scenes}"
         )
+    mined = load_mined(candidates, manifest["fingerprint"]) if candidates is not None else {}
     scenes = []
     for name in tqdm(names, desc="loading shards", unit="scene", leave=False):
         arrays = load_shard(data / name)
+        if candidates is not None:
+            stem = Path(name).stem
+            if stem not in mined:
+                raise NcdBenchError(f"{candidates}: no mined candidates of {name}; mine again")
+            arrays.update(mined[stem])
         scenes.append((name, arrays, SceneTargets(arrays, cfg.model.detector)))
     return scenes, manifest
 
@@ -191,11 +206,12 @@ def _validate(
     device: torch.device,
 ) -> dict[str, float]:
     """Mean loss terms on the held-out scenes (fixed draws) and the NCD's accuracy on all
-    their pairs."""
+    their pairs (and on their mined candidates, where there are some)."""
     model.eval()
     sums: dict[str, float] = {}
-    correct = total = 0
-    tp = fp = fn = tn = 0
+    # (tp, tn, fp, fn), positive = free, on the shards' NCD pairs and the mined candidates
+    ncd_counts = np.zeros(4, dtype=np.int64)
+    cand_counts = np.zeros(4, dtype=np.int64)
     for i, (_, arrays, targets) in enumerate(scenes):
         rng = np.random.default_rng([cfg.seed, 1, i])
         out = scene_loss(model, arrays, targets, cfg.loss, rng, device)
@@ -205,23 +221,35 @@ def _validate(
         pts = torch.from_numpy(arrays["points"].astype(np.float32)).to(device)
         nrm = torch.from_numpy(arrays["normals"].astype(np.float32)).to(device)
         fields = model.fields(pts, nrm)
-        g = torch.from_numpy(arrays["ncd_grasps"].astype(np.float32)).to(device)
-        pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
-        free = arrays["ncd_collision"] == 0
-        tp += int((pred_free & free).sum())
-        tn += int((~pred_free & ~free).sum())
-        fp += int((pred_free & ~free).sum())
-        fn += int((~pred_free & free).sum())
-        correct += int((pred_free == free).sum())
-        total += len(free)
+        for prefix, counts in (("ncd", ncd_counts), ("cand", cand_counts)):
+            if f"{prefix}_grasps" not in arrays:
+                continue
+            g = torch.from_numpy(arrays[f"{prefix}_grasps"].astype(np.float32)).to(device)
+            pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
+            free = arrays[f"{prefix}_collision"] == 0
+            counts += np.array(
+                [
+                    (pred_free & free).sum(),
+                    (~pred_free & ~free).sum(),
+                    (pred_free & ~free).sum(),
+                    (~pred_free & free).sum(),
+                ]
+            )
     model.train()
     res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
-    if total:
-        res["val_ncd_accuracy"] = correct / total
-        tpr = tp / max(tp + fn, 1)
-        tnr = tn / max(tn + fp, 1)
-        res["val_ncd_balanced_accuracy"] = 0.5 * (tpr + tnr)
+    tp, tn, fp, fn = ncd_counts
+    if ncd_counts.sum():
+        res["val_ncd_accuracy"] = (tp + tn) / ncd_counts.sum()
+        res["val_ncd_balanced_accuracy"] = _balanced_accuracy(ncd_counts)
+    if cand_counts.sum():
+        res["val_ncd_candidate_balanced_accuracy"] = _balanced_accuracy(cand_counts)
     return res
+
+
+def _balanced_accuracy(counts: np.ndarray) -> float:
+    """Balanced accuracy of ``(tp, tn, fp, fn)`` counts."""
+    tp, tn, fp, fn = (int(c) for c in counts)
+    return 0.5 * (tp / max(tp + fn, 1) + tn / max(tn + fp, 1))
 
 
 def _plot(csv_path: Path, png_path: Path) -> None:
@@ -239,7 +267,15 @@ def _plot(csv_path: Path, png_path: Path) -> None:
         ("total loss (eq. 16)", ["train_total", "val_total"]),
         ("L_grasp", ["train_grasp", "val_grasp"]),
         ("L_collision", ["train_collision", "val_collision"]),
-        ("NCD accuracy", ["train_collision_acc", "val_ncd_accuracy", "val_ncd_balanced_accuracy"]),
+        (
+            "NCD accuracy",
+            [
+                "train_collision_acc",
+                "val_ncd_accuracy",
+                "val_ncd_balanced_accuracy",
+                "val_ncd_candidate_balanced_accuracy",
+            ],
+        ),
         ("L_reg (weighted)", ["train_reg", "val_reg"]),
         ("learning rate", ["lr"]),
     ]
@@ -278,7 +314,8 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     device = _device(cfg.device)
-    scenes, manifest = _load_scenes(data, cfg)
+    candidates = base / cfg.candidates if cfg.candidates is not None else None
+    scenes, manifest = _load_scenes(data, cfg, candidates)
     val = scenes[len(scenes) - cfg.val_scenes :] if cfg.val_scenes else []
     train_scenes = scenes[: len(scenes) - cfg.val_scenes]
     torch.manual_seed(cfg.seed)
@@ -307,7 +344,11 @@ def train(
     fieldnames += [f"val_{k}" for k in LOGGED_TERMS] + [
         "val_ncd_accuracy",
         "val_ncd_balanced_accuracy",
+        "val_ncd_candidate_balanced_accuracy",
     ]
+    if csv_path.exists():  # a resumed run keeps the columns it started with
+        with csv_path.open() as fh:
+            fieldnames = next(csv.reader(fh), fieldnames)
     model.train()
     t_start = time.time() - elapsed
     stopped_early = False
@@ -335,7 +376,8 @@ def train(
                 if k in out_terms:
                     sums[k] = sums.get(k, 0.0) + float(out_terms[k].detach())
             bar.set_postfix(
-                loss=f"{float(loss):.3f}", ncd=f"{float(out_terms.get('collision_acc', 0)):.3f}"
+                loss=f"{float(loss.detach()):.3f}",
+                ncd=f"{float(out_terms.get('collision_acc', 0)):.3f}",
             )
         row: dict[str, Any] = {
             "epoch": epoch + 1,

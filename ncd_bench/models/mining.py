@@ -1,0 +1,184 @@
+"""Candidate mining: the detector's own candidates on the training scenes, with exact labels.
+
+NCD judges the detector's candidates at inference, but the shards' NCD pairs are grasps sampled
+around the surface (random widths, depths and offsets) and sub-millimetre near-misses; the
+analytic label grasps (``loss.ncd_label_fraction``) are closer, yet they are the ideal grasps,
+not the detector's slightly-off ones. :func:`mine_candidates` runs a trained network on every
+training shard's observed cloud and labels each candidate it proposes (before NMS) by the exact
+``C(P, G)`` on the complete scene geometry, rebuilt from the shard's seed
+(:func:`~ncd_bench.datagen.shard_collision_points`). A later training stage draws part of its
+NCD pairs from them (``loss.ncd_candidate_fraction``, ``TrainConfig.candidates``): on-policy
+hard examples, as in hard-negative mining.
+
+Output folder: ``scene_XXXXX.npz`` per shard (``grasps`` ``(M, 9)`` float32, ``collision``
+``(M,)`` uint8) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
+inference settings; a rerun resumes, and refuses a folder mined from other data or weights.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ncd_bench.collision import grasp_collides
+from ncd_bench.datagen import MANIFEST_NAME, load_shard, shard_collision_points
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.models.network import InferenceConfig, load_model
+
+__all__ = ["MINED_NAME", "MiningConfig", "load_mined", "mine_candidates"]
+
+#: The mining folder's manifest.
+MINED_NAME = "mined.json"
+
+
+@dataclass(frozen=True)
+class MiningConfig:
+    """How candidates are drawn per scene.
+
+    Attributes:
+        draws: Plans per scene, each on another random subsample of the cloud (more diverse
+            seeds than the single fixed draw of inference).
+        views_per_seed: Best views kept per seed (inference keeps 1).
+        bins_per_view: Best (angle, depth) bins kept per view (inference keeps 4): the
+            runners-up are the near-misses of the detector's own making.
+    """
+
+    draws: int = 2
+    views_per_seed: int = 2
+    bins_per_view: int = 6
+
+    def __post_init__(self) -> None:
+        for name in ("draws", "views_per_seed", "bins_per_view"):
+            if getattr(self, name) < 1:
+                raise NcdBenchError(f"mining.{name}: must be >= 1, got {getattr(self, name)}")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_npz(path: Path, **arrays: np.ndarray) -> None:
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+
+
+def mine_candidates(
+    weights: str | Path,
+    data: str | Path,
+    out: str | Path,
+    cfg: MiningConfig | None = None,
+    max_scenes: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Mine and label the candidates of ``weights`` on every shard of ``data`` into ``out``.
+
+    Returns the ``mined.json`` manifest (with per-scene counts). Resumable: shards already in
+    ``out`` are kept.
+
+    Raises:
+        NcdBenchError: no datagen manifest in ``data``, or ``out`` mined from other data,
+            weights or settings.
+    """
+    cfg = cfg or MiningConfig()
+    weights, data, out = Path(weights), Path(data), Path(out)
+    manifest_path = data / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise NcdBenchError(f"{data}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
+    data_manifest = json.loads(manifest_path.read_text())
+    model, _ = load_model(weights)
+    recipe = {
+        "data_fingerprint": data_manifest["fingerprint"],
+        "weights_sha256": _sha256(weights),
+        "config": {
+            "draws": cfg.draws,
+            "views_per_seed": cfg.views_per_seed,
+            "bins_per_view": cfg.bins_per_view,
+        },
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    mined_path = out / MINED_NAME
+    if mined_path.is_file():
+        old = json.loads(mined_path.read_text())
+        differs = [k for k in recipe if old.get(k) != recipe[k]]
+        if differs:
+            raise NcdBenchError(
+                f"{out} was mined with another {', '.join(differs)}; use a new folder"
+            )
+        scenes = dict(old.get("scenes", {}))
+    else:
+        scenes = {}
+    shards = sorted(data_manifest["shards"], key=lambda s: int(s["index"]))[:max_scenes]
+    infer = InferenceConfig(views_per_seed=cfg.views_per_seed, bins_per_view=cfg.bins_per_view)
+    for shard in tqdm(shards, desc="mining candidates", unit="scene", disable=not progress):
+        index, name = int(shard["index"]), Path(shard["file"]).stem
+        if name in scenes and (out / f"{name}.npz").is_file():
+            continue
+        arrays = load_shard(data / shard["file"])
+        grasps = []
+        for draw in range(cfg.draws):
+            plan = model.plan(
+                arrays["points"],
+                arrays["normals"],
+                use_ncd=False,
+                cfg=infer,
+                rng=np.random.default_rng([index, draw]),
+            )
+            grasps.append(plan.candidates.to_array())
+        g = np.concatenate(grasps).astype(np.float32)
+        collides = grasp_collides(
+            shard_collision_points(data, index), GraspBatch.from_array(g.astype(np.float64))
+        )
+        _write_npz(out / f"{name}.npz", grasps=g, collision=collides.astype(np.uint8))
+        scenes[name] = {"candidates": len(g), "colliding": int(collides.sum())}
+        _write_manifest(mined_path, {**recipe, "scenes": scenes})
+    manifest = {**recipe, "scenes": scenes}
+    _write_manifest(mined_path, manifest)
+    return manifest
+
+
+def _write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2))
+    tmp.replace(path)
+
+
+def load_mined(folder: str | Path, data_fingerprint: str) -> dict[str, dict[str, np.ndarray]]:
+    """Mined candidates per shard name (``scene_XXXXX``): ``cand_grasps``, ``cand_collision``.
+
+    Raises:
+        NcdBenchError: no mining manifest, or one mined from data of another fingerprint.
+    """
+    folder = Path(folder)
+    path = folder / MINED_NAME
+    if not path.is_file():
+        raise NcdBenchError(
+            f"no mined candidates at {folder} ({MINED_NAME} missing); make them with "
+            "`ncd-bench mine WEIGHTS --data DIR --out DIR`"
+        )
+    manifest = json.loads(path.read_text())
+    if manifest["data_fingerprint"] != data_fingerprint:
+        raise NcdBenchError(
+            f"{folder}: mined from data {manifest['data_fingerprint']}, but the training data "
+            f"is {data_fingerprint}; mine again"
+        )
+    out = {}
+    for name in manifest["scenes"]:
+        with np.load(folder / f"{name}.npz") as z:
+            out[name] = {
+                "cand_grasps": z["grasps"].astype(np.float32),
+                "cand_collision": z["collision"].astype(np.uint8),
+            }
+    return out

@@ -1,0 +1,139 @@
+"""Tests for ncd_bench.models.mining: mined candidates, their labels, and training on them."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from conftest import light_datagen_config
+
+from ncd_bench.collision import grasp_collides
+from ncd_bench.config import ConfigError, load_task
+from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points
+from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.grasp import GraspBatch
+from ncd_bench.models.evaluate import CLEAR_MARGINS, evaluate_ncd
+from ncd_bench.models.losses import LossConfig, _ncd_pairs
+from ncd_bench.models.mining import MiningConfig, load_mined, mine_candidates
+from ncd_bench.models.network import NCDGraspNet, load_model, save_model
+from ncd_bench.models.policy import SHIPPED_WEIGHTS
+from ncd_bench.models.train import TrainConfig, load_train_config, train
+
+NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
+MINING = MiningConfig(draws=1, views_per_seed=1, bins_per_view=2)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = load_task("smoke")
+    task = base.replace(objects=replace(base.objects, names=NAMES, count=3))
+    out = tmp_path_factory.mktemp("mining-data")
+    generate_dataset(task, 2, out, progress=False, cfg=light_datagen_config())
+    return out
+
+
+@pytest.fixture(scope="module")
+def weights() -> Path:
+    # Trained weights: an untrained detector's candidates all collide.
+    if not SHIPPED_WEIGHTS.is_file():
+        pytest.skip(f"no shipped weights at {SHIPPED_WEIGHTS} (make train)")
+    return SHIPPED_WEIGHTS
+
+
+@pytest.fixture(scope="module")
+def mined(dataset: Path, weights: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("mined")
+    mine_candidates(weights, dataset, out, MINING, progress=False)
+    return out
+
+
+def test_mined_candidates_carry_the_exact_labels_of_the_complete_scene(
+    dataset: Path, mined: Path
+) -> None:
+    manifest = json.loads((mined / "mined.json").read_text())
+    assert sorted(manifest["scenes"]) == ["scene_00000", "scene_00001"]
+    fp = json.loads((dataset / "manifest.json").read_text())["fingerprint"]
+    cand = load_mined(mined, fp)["scene_00000"]
+    g, c = cand["cand_grasps"], cand["cand_collision"]
+    assert g.shape == (manifest["scenes"]["scene_00000"]["candidates"], 9) and len(g) > 0
+    truth = grasp_collides(shard_collision_points(dataset, 0), GraspBatch.from_array(g))
+    assert np.array_equal(truth, c == 1)
+    assert 0 < c.sum() < len(c)  # both classes: the mix below can balance them
+
+
+def test_mining_resumes_and_refuses_other_weights_or_data(
+    dataset: Path, weights: Path, mined: Path, tmp_path: Path
+) -> None:
+    before = (mined / "scene_00000.npz").stat().st_mtime_ns
+    mine_candidates(weights, dataset, mined, MINING, progress=False)
+    assert (mined / "scene_00000.npz").stat().st_mtime_ns == before  # kept, not redone
+    other = tmp_path / "other.pt"
+    torch.manual_seed(1)
+    save_model(other, NCDGraspNet())
+    with pytest.raises(NcdBenchError, match="weights_sha256"):
+        mine_candidates(other, dataset, mined, MINING, progress=False)
+    with pytest.raises(NcdBenchError, match="mine again"):
+        load_mined(mined, "0000000000000000")
+    with pytest.raises(NcdBenchError, match="mined.json"):
+        load_mined(tmp_path, "0000000000000000")
+    with pytest.raises(NcdBenchError, match="draws"):
+        MiningConfig(draws=0)
+
+
+def test_ncd_pairs_mix_mined_candidates_balanced(dataset: Path, mined: Path) -> None:
+    shard = load_shard(dataset / "scene_00000.npz")
+    fp = json.loads((dataset / "manifest.json").read_text())["fingerprint"]
+    cand = load_mined(mined, fp)["scene_00000"]
+    cfg = LossConfig(ncd_pairs=256, ncd_label_fraction=0.25, ncd_candidate_fraction=0.5)
+    with pytest.raises(ConfigError, match="cand_grasps"):
+        _ncd_pairs(shard, cfg, np.random.default_rng(0))
+    grasps, collide = _ncd_pairs({**shard, **cand}, cfg, np.random.default_rng(0))
+    assert grasps.shape == (256, 9)
+    mined_set = {tuple(g) for g in cand["cand_grasps"]}
+    part = slice(64, 64 + 128)  # after the label part: the candidate part
+    assert all(tuple(g) in mined_set for g in grasps[part])
+    n_free = min(int((cand["cand_collision"] == 0).sum()), 64)
+    assert (collide[part][:n_free] == 0).all() and (collide[part][n_free:] == 1).all()
+    with pytest.raises(ConfigError, match="<= 1"):
+        LossConfig(ncd_label_fraction=0.6, ncd_candidate_fraction=0.6)
+    with pytest.raises(ConfigError, match="mined candidates"):
+        TrainConfig(data="d", out="o", loss=LossConfig(ncd_candidate_fraction=0.5))
+
+
+def test_a_stage_trains_on_mined_candidates_and_validates_on_them(
+    dataset: Path, mined: Path, tmp_path: Path
+) -> None:
+    cfg_path = tmp_path / "stage.yaml"
+    loss = {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16}
+    cfg_path.write_text(
+        yaml.safe_dump(
+            {
+                "data": str(dataset),
+                "out": "run",
+                "candidates": str(mined),
+                "epochs": 1,
+                "val_scenes": 1,
+                "loss": {**loss, "ncd_candidate_fraction": 0.5},
+            }
+        )
+    )
+    cfg, base = load_train_config(cfg_path)
+    train(cfg, base, progress=False)
+    with (tmp_path / "run" / "metrics.csv").open() as fh:
+        row = list(csv.DictReader(fh))[-1]
+    assert 0.0 <= float(row["val_ncd_candidate_balanced_accuracy"]) <= 1.0
+
+
+def test_candidate_rows_clear_of_the_boundary_are_nested(dataset: Path, weights: Path) -> None:
+    model, _ = load_model(weights)
+    entry = evaluate_ncd(model, {"seen": dataset}, max_scenes=1, progress=False)["seen"]
+    sizes = [entry["candidates"]["ncd"]["n"]] + [
+        entry[f"candidates_clear_{round(1000 * m)}mm"]["ncd"]["n"] for m in CLEAR_MARGINS
+    ]
+    assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0]
