@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="datagen shard folder")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--max-scenes", type=int, default=None)
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--workers", type=int, default=1, help="processes (one thread each)")
 
     p = sub.add_parser("eval-ncd", help="NCD vs the exact collision labels on held-out shards")
     p.add_argument(
@@ -284,14 +284,15 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             print(f"installed -> {args.install}")
         return 0
     if args.command == "mine":
-        import torch
-
         from ncd_bench.models.mining import mine_candidates
         from ncd_bench.models.policy import default_weights
 
-        torch.set_num_threads(args.threads)
         mined = mine_candidates(
-            args.weights or default_weights(), args.data, args.out, max_scenes=args.max_scenes
+            args.weights or default_weights(),
+            args.data,
+            args.out,
+            max_scenes=args.max_scenes,
+            workers=args.workers,
         )
         n = sum(s["candidates"] for s in mined["scenes"].values())
         c = sum(s["colliding"] for s in mined["scenes"].values())

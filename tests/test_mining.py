@@ -137,3 +137,15 @@ def test_candidate_rows_clear_of_the_boundary_are_nested(dataset: Path, weights:
         entry[f"candidates_clear_{round(1000 * m)}mm"]["ncd"]["n"] for m in CLEAR_MARGINS
     ]
     assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0]
+
+
+def test_mining_in_worker_processes_gives_the_same_candidates(
+    dataset: Path, weights: Path, mined: Path, tmp_path: Path
+) -> None:
+    # Workers run one torch thread each: the network's float32 sums round differently than
+    # with two threads, so candidates agree to round-off and labels all but at a face.
+    mine_candidates(weights, dataset, tmp_path, MINING, workers=2, progress=False)
+    for name in ("scene_00000", "scene_00001"):
+        with np.load(mined / f"{name}.npz") as a, np.load(tmp_path / f"{name}.npz") as b:
+            assert np.allclose(a["grasps"], b["grasps"], atol=1e-5), name
+            assert (a["collision"] == b["collision"]).mean() >= 0.99, name

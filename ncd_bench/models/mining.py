@@ -17,21 +17,25 @@ inference settings; a rerun resumes, and refuses a folder mined from other data 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-from collections.abc import Mapping
+import multiprocessing
+from collections.abc import Iterable, Mapping
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ncd_bench.collision import grasp_collides
 from ncd_bench.datagen import MANIFEST_NAME, load_shard, shard_collision_points
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
-from ncd_bench.models.network import InferenceConfig, load_model
+from ncd_bench.models.network import InferenceConfig, NCDGraspNet, load_model
 
 __all__ = ["MINED_NAME", "MiningConfig", "load_mined", "mine_candidates"]
 
@@ -81,12 +85,13 @@ def mine_candidates(
     out: str | Path,
     cfg: MiningConfig | None = None,
     max_scenes: int | None = None,
+    workers: int = 1,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Mine and label the candidates of ``weights`` on every shard of ``data`` into ``out``.
 
     Returns the ``mined.json`` manifest (with per-scene counts). Resumable: shards already in
-    ``out`` are kept.
+    ``out`` are kept. ``workers`` > 1 mines shards in that many processes (one thread each).
 
     Raises:
         NcdBenchError: no datagen manifest in ``data``, or ``out`` mined from other data,
@@ -98,7 +103,7 @@ def mine_candidates(
     if not manifest_path.is_file():
         raise NcdBenchError(f"{data}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
     data_manifest = json.loads(manifest_path.read_text())
-    model, _ = load_model(weights)
+    load_model(weights)  # fails early and clearly on missing or mismatched weights
     recipe = {
         "data_fingerprint": data_manifest["fingerprint"],
         "weights_sha256": _sha256(weights),
@@ -121,32 +126,69 @@ def mine_candidates(
     else:
         scenes = {}
     shards = sorted(data_manifest["shards"], key=lambda s: int(s["index"]))[:max_scenes]
-    infer = InferenceConfig(views_per_seed=cfg.views_per_seed, bins_per_view=cfg.bins_per_view)
-    for shard in tqdm(shards, desc="mining candidates", unit="scene", disable=not progress):
-        index, name = int(shard["index"]), Path(shard["file"]).stem
-        if name in scenes and (out / f"{name}.npz").is_file():
-            continue
-        arrays = load_shard(data / shard["file"])
-        grasps = []
-        for draw in range(cfg.draws):
-            plan = model.plan(
-                arrays["points"],
-                arrays["normals"],
-                use_ncd=False,
-                cfg=infer,
-                rng=np.random.default_rng([index, draw]),
-            )
-            grasps.append(plan.candidates.to_array())
-        g = np.concatenate(grasps).astype(np.float32)
-        collides = grasp_collides(
-            shard_collision_points(data, index), GraspBatch.from_array(g.astype(np.float64))
+    todo = [
+        s
+        for s in shards
+        if not (Path(s["file"]).stem in scenes and (out / f"{Path(s['file']).stem}.npz").is_file())
+    ]
+    job = functools.partial(_mine_shard, weights=weights, data=data, cfg=cfg)
+    if workers > 1 and len(todo) > 1:
+        context = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(
+            min(workers, len(todo)), mp_context=context, initializer=_one_thread
         )
-        _write_npz(out / f"{name}.npz", grasps=g, collision=collides.astype(np.uint8))
-        scenes[name] = {"candidates": len(g), "colliding": int(collides.sum())}
-        _write_manifest(mined_path, {**recipe, "scenes": scenes})
+        results: Iterable[tuple[str, np.ndarray, np.ndarray]] = pool.map(job, todo)
+    else:
+        pool, results = None, map(job, todo)
+    try:
+        for name, g, collides in tqdm(
+            results, total=len(todo), desc="mining candidates", unit="scene", disable=not progress
+        ):
+            _write_npz(out / f"{name}.npz", grasps=g, collision=collides.astype(np.uint8))
+            scenes[name] = {"candidates": len(g), "colliding": int(collides.sum())}
+            _write_manifest(mined_path, {**recipe, "scenes": scenes})
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     manifest = {**recipe, "scenes": scenes}
     _write_manifest(mined_path, manifest)
     return manifest
+
+
+def _mine_shard(
+    shard: Mapping[str, Any], weights: Path, data: Path, cfg: MiningConfig
+) -> tuple[str, np.ndarray, np.ndarray]:
+    """(shard name, candidates ``(M, 9)`` float32, their exact collision flags) of one shard."""
+    model = _cached_model(weights)
+    index = int(shard["index"])
+    arrays = load_shard(data / shard["file"])
+    infer = InferenceConfig(views_per_seed=cfg.views_per_seed, bins_per_view=cfg.bins_per_view)
+    grasps = []
+    for draw in range(cfg.draws):
+        plan = model.plan(
+            arrays["points"],
+            arrays["normals"],
+            use_ncd=False,
+            cfg=infer,
+            rng=np.random.default_rng([index, draw]),
+        )
+        grasps.append(plan.candidates.to_array())
+    g = np.concatenate(grasps).astype(np.float32)
+    collides = grasp_collides(
+        shard_collision_points(data, index), GraspBatch.from_array(g.astype(np.float64))
+    )
+    return Path(shard["file"]).stem, g, collides
+
+
+def _one_thread() -> None:
+    """A worker process: one torch thread, so N workers share N cores."""
+    torch.set_num_threads(1)
+
+
+@functools.lru_cache(maxsize=2)
+def _cached_model(weights: Path) -> NCDGraspNet:
+    """The network of ``weights``, loaded once per process."""
+    return load_model(weights)[0]
 
 
 def _write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
