@@ -116,6 +116,7 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
 from ncd_bench.assets import ObjectAsset
+from ncd_bench.assets.pipeline import file_sha256
 from ncd_bench.collision import grasp_collisions, grown_gsr
 from ncd_bench.config import TaskConfig, from_dict, load_task, plain_data
 from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
@@ -983,14 +984,6 @@ def _shard_name(index: int) -> str:
     return f"scene_{index:05d}"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _write_atomic(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
     """Write through ``write(file)`` into a temporary file, then rename it onto ``path``."""
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
@@ -1019,7 +1012,7 @@ def write_shard(out: Path, data: SceneData, fprint: str) -> dict[str, Any]:
     meta = {
         **data.meta,
         "fingerprint": fprint,
-        "npz": {"file": npz.name, "bytes": npz.stat().st_size, "sha256": _sha256(npz)},
+        "npz": {"file": npz.name, "bytes": npz.stat().st_size, "sha256": file_sha256(npz)},
         "shapes": {k: list(v.shape) for k, v in data.arrays.items()},
     }
     _write_json(meta_path, meta)
@@ -1048,7 +1041,7 @@ def _is_complete(out: Path, meta: dict[str, Any]) -> bool:
             return False
     except OSError:
         return False
-    return _sha256(npz) == info.get("sha256")
+    return file_sha256(npz) == info.get("sha256")
 
 
 def validate_shard(arrays: Mapping[str, np.ndarray]) -> None:

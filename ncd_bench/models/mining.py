@@ -18,7 +18,6 @@ inference settings; a rerun resumes, and refuses a folder mined from other data 
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import multiprocessing
 from collections.abc import Iterable, Mapping
@@ -31,6 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ncd_bench.assets.pipeline import file_sha256
 from ncd_bench.collision import grasp_collides
 from ncd_bench.datagen import MANIFEST_NAME, load_shard, shard_collision_points
 from ncd_bench.exceptions import NcdBenchError
@@ -63,14 +63,6 @@ class MiningConfig:
         for name in ("draws", "views_per_seed", "bins_per_view"):
             if getattr(self, name) < 1:
                 raise NcdBenchError(f"mining.{name}: must be >= 1, got {getattr(self, name)}")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _write_npz(path: Path, **arrays: np.ndarray) -> None:
@@ -106,7 +98,7 @@ def mine_candidates(
     load_model(weights)  # fails early and clearly on missing or mismatched weights
     recipe = {
         "data_fingerprint": data_manifest["fingerprint"],
-        "weights_sha256": _sha256(weights),
+        "weights_sha256": file_sha256(weights),
         "config": {
             "draws": cfg.draws,
             "views_per_seed": cfg.views_per_seed,
@@ -208,7 +200,7 @@ def load_mined(folder: str | Path, data_fingerprint: str) -> dict[str, dict[str,
     if not path.is_file():
         raise NcdBenchError(
             f"no mined candidates at {folder} ({MINED_NAME} missing); make them with "
-            "`ncd-bench mine WEIGHTS --data DIR --out DIR`"
+            "`ncd-bench mine --data DIR --out DIR`"
         )
     manifest = json.loads(path.read_text())
     if manifest["data_fingerprint"] != data_fingerprint:
