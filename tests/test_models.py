@@ -266,6 +266,19 @@ def test_evaluate_ncd_reports_every_kind_of_grasp(dataset: Path) -> None:
     assert "candidates" in ncd_eval_markdown(results)
 
 
+TRAIN_CONFIGS = Path(__file__).parent.parent / "tasks" / "train"
+
+
+@pytest.mark.parametrize(
+    "path", sorted(TRAIN_CONFIGS.glob("**/*.yaml")), ids=lambda p: str(p.relative_to(TRAIN_CONFIGS))
+)
+def test_shipped_training_configs_load(path: Path) -> None:
+    cfg, _ = load_train_config(path)
+    # Each later stage starts from the one before it, and a candidate share has its folder.
+    assert cfg.init is None or cfg.init.endswith("model.pt")
+    assert (cfg.loss.ncd_candidate_fraction > 0) == (cfg.candidates is not None)
+
+
 def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:
     p = tmp_path / "bad.yaml"
     p.write_text("data: x\nout: y\nepochs: 2\nlearning_rate: 0.1\n")
