@@ -33,15 +33,19 @@ bench: $(STAMP)
 		--out $(BENCH_OUT) --workers $(BENCH_WORKERS) --resume
 
 # Regenerates the shipped weights from scratch: training data of tasks/train_scenes.yaml (the
-# real-robot table's piles over the whole object set, its non-novel objects only), then the two
-# training stages (the second starts from the first's weights; resumable: rerun after a crash).
+# real-robot table's piles over the whole object set, its non-novel objects only), then three
+# training stages, each starting from the one before; the third also learns from the detector's
+# own candidates, mined with the second stage's weights (resumable: rerun after a crash).
 TRAIN_SCENES ?= 160
 TRAIN_DATA ?= data/train_scenes
 WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
 train: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data ../../$(TRAIN_DATA) --resume
-	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage2.yaml --data ../../$(TRAIN_DATA) --resume --install $(WEIGHTS)
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage2.yaml --data ../../$(TRAIN_DATA) --resume
+	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data ../../$(TRAIN_DATA) \
+		--candidates ../../$(TRAIN_DATA)-mined --resume --install $(WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12

@@ -239,7 +239,7 @@ def _validate(
     res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
     tp, tn, fp, fn = ncd_counts
     if ncd_counts.sum():
-        res["val_ncd_accuracy"] = (tp + tn) / ncd_counts.sum()
+        res["val_ncd_accuracy"] = float((tp + tn) / ncd_counts.sum())
         res["val_ncd_balanced_accuracy"] = _balanced_accuracy(ncd_counts)
     if cand_counts.sum():
         res["val_ncd_candidate_balanced_accuracy"] = _balanced_accuracy(cand_counts)
