@@ -66,6 +66,7 @@ __all__ = [
     "grasp_collisions",
     "grasp_collisions_torch",
     "grown_gsr",
+    "housing_collisions",
     "gsr_counts",
     "gsr_counts_torch",
 ]
@@ -1098,6 +1099,43 @@ def grown_gsr(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[Grasp
         approach_distance=spec.approach_distance + 2 * grow,
     )
     return GraspBatch.from_array(a), grown
+
+
+def housing_collisions(
+    points: npt.ArrayLike,
+    grasps: GraspBatch | npt.ArrayLike,
+    spec: GripperSpec = ROBOTIQ_2F85,
+    chunk: int = 16,
+) -> npt.NDArray[np.int64]:
+    """Points inside the palm housing of each grasp's final pose, ``(M,)``.
+
+    Not part of the paper's C(P, G): its GSR is a 2 cm slab through the fingers (h), while the
+    2F-85's housing is a box ``HOUSING_LENGTH`` deep behind the palm face (``x`` in
+    ``[d - L - HOUSING_LENGTH, d - L)``), ``2 PALM_HALF_Y`` wide and ``2 PALM_HALF_Z`` tall.
+    A neighbour beside the finger plane hits the housing without entering the GSR; this counts
+    those points, for the learned policies' optional housing check.
+    """
+    from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
+
+    p = _check_points(points)
+    batch = _as_batch(grasps)
+    out = np.zeros(len(batch), dtype=np.int64)
+    if len(batch) == 0 or len(p) == 0:
+        return out
+    r = batch.rotations()
+    palm_face = batch.depths - spec.finger_length
+    for i in range(0, len(batch), chunk):
+        sl = slice(i, i + chunk)
+        local = (
+            np.einsum("nj,mjk->mnk", p, r[sl])
+            - np.einsum("mj,mjk->mk", batch.centers[sl], r[sl])[:, None, :]
+        )
+        x = local[..., 0] - palm_face[sl, None]
+        inside = (x < 0.0) & (x >= -HOUSING_LENGTH)
+        inside &= np.abs(local[..., 1]) <= PALM_HALF_Y
+        inside &= np.abs(local[..., 2]) <= PALM_HALF_Z
+        out[sl] = inside.sum(axis=1)
+    return out
 
 
 def empty_grasps(

@@ -38,6 +38,9 @@ PALM_OFFSET = 0.110
 #: Half-extents of the palm housing in y and z (the Robotiq body is about 0.11 x 0.075 m).
 PALM_HALF_Y = 0.055
 PALM_HALF_Z = 0.0375
+#: Length of the housing box along x, back from the palm face (the rest of PALM_OFFSET is the
+#: narrower coupling to the flange).
+HOUSING_LENGTH = 0.095
 #: Distance from the flange to the fingertips: where the model's ``tcp`` site sits.
 FLANGE_TO_TIP = PALM_OFFSET + FINGER_LENGTH
 

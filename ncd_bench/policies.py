@@ -315,6 +315,14 @@ def _ncd_refine_policy() -> Policy:
     return LearnedPolicy(name="ncd-refine", use_ncd=True, inference=InferenceConfig(refine_steps=8))
 
 
+@register_policy("ncd-housing")
+def _ncd_housing_policy() -> Policy:
+    """``ncd`` that also skips grasps whose palm housing holds points of the observed cloud."""
+    from ncd_bench.models.policy import LearnedPolicy
+
+    return LearnedPolicy(name="ncd-housing", use_ncd=True, housing_check=True)
+
+
 @register_policy("grasp-only")
 def _grasp_only_policy() -> Policy:
     """The paper's baseline: the same detector, ranked by s_grasp without NCD."""

@@ -642,3 +642,39 @@ def test_ball_patches_is_conservative(n_points: int, n_balls: int) -> None:
         got[cand[start[i] : start[i + 1]]] = True
         assert got[dist[i] <= reach[i]].all()  # conservative
         assert (dist[i][got] <= reach[i][got] + 1e-3).all()  # and not much more
+
+
+def test_housing_counts_points_of_the_palm_box_only() -> None:
+    from ncd_bench.collision import housing_collisions
+    from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
+
+    rng = np.random.default_rng(5)
+    rows = np.column_stack(
+        [
+            rng.uniform(-0.2, 0.2, (6, 3)),
+            rng.normal(size=(6, 3)),
+            rng.uniform(-np.pi, np.pi, 6),
+            rng.uniform(0.0, 0.085, 6),
+            rng.uniform(0.01, 0.04, 6),
+        ]
+    )
+    grasps = GraspBatch.from_array(rows)
+    r = grasps.rotations()
+    face = grasps.depths - ROBOTIQ_2F85.finger_length
+    # In each grasp's frame: the 8 corners of the housing box, 0.1 mm inside; then the front
+    # four moved just in front of the palm face and the back four just above / below the box.
+    signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    for k in range(len(grasps)):
+        local_in = np.column_stack(
+            [
+                np.where(signs[:, 0] == 0, face[k] - 1e-4, face[k] - HOUSING_LENGTH + 1e-4),
+                signs[:, 1] * (PALM_HALF_Y - 1e-4),
+                signs[:, 2] * (PALM_HALF_Z - 1e-4),
+            ]
+        )
+        local_out = local_in.copy()
+        local_out[:4, 0] = face[k] + 1e-4
+        local_out[4:, 2] = signs[4:, 2] * (PALM_HALF_Z + 1e-4)
+        world = np.concatenate([local_in, local_out]) @ r[k].T + grasps.centers[k]
+        assert housing_collisions(world, grasps[k : k + 1])[0] == len(local_in), k
+    assert housing_collisions(np.zeros((0, 3)), grasps).tolist() == [0] * 6

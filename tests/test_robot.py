@@ -67,6 +67,12 @@ def test_gripper_geometry_matches_constants() -> None:
     assert 2 * pad.size[0] == pytest.approx(gripper.PAD_LENGTH)
     assert 2 * (pad.size[1] + finger.size[1]) == pytest.approx(gripper.FINGER_WIDTH)
     assert 2 * finger.size[0] == pytest.approx(gripper.FINGER_LENGTH)
+    housing = model.geom("2f85/housing_collision")
+    np.testing.assert_allclose(
+        2 * housing.size, [gripper.HOUSING_LENGTH, 2 * gripper.PALM_HALF_Y, 2 * gripper.PALM_HALF_Z]
+    )
+    # the housing's front face is the palm face, PALM_OFFSET from the flange
+    assert housing.pos[0] + housing.size[0] == pytest.approx(gripper.PALM_OFFSET)
     tendon_range = model.joint("2f85/left_finger_joint").range
     assert 2 * tendon_range[1] == pytest.approx(gripper.MAX_WIDTH)
     total = sum(

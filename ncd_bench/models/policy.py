@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from ncd_bench.collision import housing_collisions
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import InferenceConfig, NCDGraspNet, PlanResult, load_model
@@ -58,6 +59,11 @@ class LearnedPolicy:
             start above 0.05, while the last attempts of scenes whose remaining object it cannot
             grasp (a flat wrench, in one of them) top out below 1e-4, every candidate predicted
             to collide: executing those mostly drove a finger into the table.
+        housing_check: Drop the grasps whose palm housing, at the final pose, holds points of
+            the observed cloud (:func:`~ncd_bench.collision.housing_collisions`), unless that
+            drops them all. The paper's GSR (and so NCD) ends 1 cm above and below the finger
+            plane, while most of ``ncd``'s physical collisions are the 7.5 cm tall housing
+            touching a neighbour. Not in the paper; off for ``ncd``, on for ``ncd-housing``.
     """
 
     name: str = "ncd"
@@ -67,6 +73,7 @@ class LearnedPolicy:
     threads: int | None = None
     avoid_failed: bool = True
     min_score: float = 0.05
+    housing_check: bool = False
     _model: NCDGraspNet | None = field(default=None, init=False, repr=False)
     last_result: PlanResult | None = field(default=None, init=False, repr=False)
 
@@ -105,4 +112,8 @@ class LearnedPolicy:
             )
             if not repeat.all():
                 grasps = grasps[~repeat]
+        if self.housing_check and len(grasps):
+            clear = housing_collisions(observation.cloud.points, grasps) == 0
+            if clear.any():
+                grasps = grasps[clear]
         return grasps
