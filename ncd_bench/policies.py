@@ -331,6 +331,14 @@ def _grasp_only_policy() -> Policy:
     return LearnedPolicy(name="grasp-only", use_ncd=False)
 
 
+@register_policy("grasp-only-housing")
+def _grasp_only_housing_policy() -> Policy:
+    """``grasp-only`` with the housing check of ``ncd-housing`` (its baseline)."""
+    from ncd_bench.models.policy import LearnedPolicy
+
+    return LearnedPolicy(name="grasp-only-housing", use_ncd=False, housing_check=True)
+
+
 __all__ = [
     "AntipodalPolicy",
     "OraclePolicy",

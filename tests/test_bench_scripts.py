@@ -1,0 +1,47 @@
+"""Tests for the scripts in bench/ that compute README figures from run outputs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).parent.parent / "bench"
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _entry(attempts: int, collided: int, successes: int, scenes: int = 100) -> dict:
+    return {
+        "attempts": attempts,
+        "collision_attempt_rate": collided / attempts,
+        "successes": successes,
+        "scenes": scenes,
+    }
+
+
+def test_compare_policies_counts_reduction_and_fisher_p(tmp_path: Path) -> None:
+    cp = _script("compare_policies")
+    for folder, policies in (
+        ("a", {"ncd": _entry(500, 11, 491)}),
+        ("b", {"g": _entry(500, 41, 446)}),
+    ):
+        (tmp_path / folder).mkdir()
+        report = {"task": "real_robot_table", "policies": policies}
+        (tmp_path / folder / "report.json").write_text(json.dumps(report))
+    policies = cp.load_policies([tmp_path / "a", tmp_path / "b"])
+    c = cp.compare(policies["ncd"], policies["g"])
+    assert c["attempts_with_collision"] == [11, 41]
+    assert c["fewer_collision_attempts"] == pytest.approx(1 - 11 / 41)
+    assert c["p_collision"] < 1e-3 and c["p_success"] < 1e-3
+    same = cp.compare(policies["g"], policies["g"])
+    assert same["fewer_collision_attempts"] == 0.0 and same["p_collision"] == pytest.approx(1.0)
+    with pytest.raises(SystemExit, match="not the same scenes"):
+        cp.compare(policies["ncd"], {**policies["g"], "scenes": 20})
