@@ -23,9 +23,10 @@ test-fast: $(STAMP)
 
 # The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported):
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
-# BENCH_POLICIES grows as policies land (the learned NCD policy is issue 5); `oracle` is the
-# upper bound of a perfect detector (ground-truth meshes), `random` the lower bound.
-BENCH_POLICIES ?= ncd ncd-refine grasp-only antipodal oracle random
+# `ncd` is the paper's method, `grasp-only` its baseline; the `-housing` variants add a check of
+# the palm housing that the paper's collision region leaves out; `oracle` is the upper bound of
+# a perfect detector (ground-truth meshes), `random` the lower bound.
+BENCH_POLICIES ?= ncd ncd-housing ncd-refine grasp-only grasp-only-housing antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)

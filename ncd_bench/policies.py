@@ -30,7 +30,7 @@ from ncd_bench.perception import Observation
 from ncd_bench.scene import TABLE_TOP_Z
 
 #: The learned policies; ``NAME@WEIGHTS`` runs one with another weight file.
-LEARNED_POLICIES = ("ncd", "grasp-only")
+LEARNED_POLICIES = ("ncd", "grasp-only", "ncd-housing", "grasp-only-housing")
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
 
@@ -102,7 +102,12 @@ def make_policy(name: str) -> Policy:
 
         if not Path(weights).is_file():
             raise NcdBenchError(f"policy '{name}': no weights file {weights}")
-        return LearnedPolicy(name=name, use_ncd=base == "ncd", weights=Path(weights))
+        return LearnedPolicy(
+            name=name,
+            use_ncd=base.startswith("ncd"),
+            weights=Path(weights),
+            housing_check=base.endswith("-housing"),
+        )
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
             return ep.load()()

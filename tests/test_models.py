@@ -572,6 +572,9 @@ def test_policy_names_with_weights(tmp_path: Path) -> None:
     save_model(path, NCDGraspNet())
     p = make_policy(f"grasp-only@{path}")
     assert isinstance(p, LearnedPolicy) and not p.use_ncd and p.weights == path
+    assert not p.housing_check
+    h = make_policy(f"ncd-housing@{path}")
+    assert isinstance(h, LearnedPolicy) and h.use_ncd and h.housing_check
     with pytest.raises(NcdBenchError, match="no weights file"):
         make_policy(f"ncd@{tmp_path / 'missing.pt'}")
 
