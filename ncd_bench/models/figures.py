@@ -132,16 +132,16 @@ def collision_rate_figure(report_path: Path, path: Path) -> dict[str, dict[str, 
     with_coll = [100 * report["policies"][n]["collision_attempt_rate"] for n in names]
     success = [100 * report["policies"][n]["success_rate"] for n in names]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for ax, vals, title in (
-        (axes[0], with_coll, "attempts with a collision [%]"),
-        (axes[1], per_attempt, "collisions per attempt"),
-        (axes[2], success, "success rate [%]"),
+    for ax, vals, title, fmt in (
+        (axes[0], with_coll, "attempts with a collision [%]", "{:.0f}"),
+        (axes[1], per_attempt, "collisions per attempt", "{:.2f}"),
+        (axes[2], success, "success rate [%]", "{:.0f}"),
     ):
         ax.bar(names, vals, color=["tab:red" if n == "ncd" else "tab:gray" for n in names])
         ax.set_title(title)
         for i, v in enumerate(vals):
-            ax.text(i, v, f"{v:.2f}" if v < 10 else f"{v:.0f}", ha="center", va="bottom")
-        ax.tick_params(axis="x", rotation=30)
+            ax.text(i, v, fmt.format(v), ha="center", va="bottom")
+        plt.setp(ax.get_xticklabels(), rotation=40, ha="right", rotation_mode="anchor")
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
