@@ -18,7 +18,7 @@ from ncd_bench.config import ConfigError, load_task
 from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points, shard_scene
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch, rotations_torch
-from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
+from ncd_bench.gripper import FINGER_LENGTH, FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
 from ncd_bench.models.evaluate import evaluate_ncd, ncd_eval_markdown
@@ -147,7 +147,7 @@ def test_loss_terms_are_finite_and_switchable(shard: dict[str, np.ndarray]) -> N
     off = replace(SMALL_LOSS, use_collision=False, use_regularizers=False)
     out_off = scene_loss(model, shard, tg, off, np.random.default_rng(0))
     assert float(out_off["collision"]) == 0 and float(out_off["reg"]) == 0
-    assert float(out_off["total"]) == pytest.approx(float(out_off["grasp"]))
+    assert out_off["total"].item() == pytest.approx(out_off["grasp"].item())
 
 
 def test_a_tiny_training_run_lowers_the_loss(shard: dict[str, np.ndarray]) -> None:
@@ -161,7 +161,7 @@ def test_a_tiny_training_run_lowers_the_loss(shard: dict[str, np.ndarray]) -> No
         opt.zero_grad()
         out["total"].backward()
         opt.step()
-        losses.append(float(out["total"]))
+        losses.append(out["total"].item())
     assert losses[-1] < 0.8 * losses[0], losses
 
 
@@ -510,6 +510,43 @@ def test_learned_policy_does_not_repeat_a_failed_grasp(shard: dict[str, np.ndarr
     # nothing else left: the full ranking rather than no grasp
     blocked = policy.plan(obs, PlanContext(rng=np.random.default_rng(0), failed=first))
     assert len(blocked) == len(first)
+
+
+@needs_weights
+def test_housing_check_drops_grasps_with_points_in_the_palm_housing(
+    shard: dict[str, np.ndarray],
+) -> None:
+    from types import SimpleNamespace
+
+    from ncd_bench.collision import housing_collisions
+    from ncd_bench.fusion import PointCloud
+    from ncd_bench.models.policy import LearnedPolicy
+    from ncd_bench.policies import PlanContext
+
+    def plan(policy: LearnedPolicy, points: np.ndarray, normals: np.ndarray) -> GraspBatch:
+        obs = SimpleNamespace(cloud=PointCloud(points, normals))
+        return policy.plan(obs, PlanContext(rng=np.random.default_rng(0)))
+
+    ncd = LearnedPolicy(name="ncd")
+    best = plan(ncd, shard["points"], shard["normals"])[:1]
+    # A neighbour beside the finger plane: a slab of points in the best grasp's housing
+    # (4-8 cm behind its palm face, 2-3 cm off the plane), outside the paper's 2 cm GSR.
+    grid = np.stack(np.meshgrid(*[np.linspace(0, 1, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    local = np.column_stack(
+        [
+            best.depths[0] - FINGER_LENGTH - 0.04 - 0.04 * grid[:, 0],
+            -0.03 + 0.06 * grid[:, 1],
+            0.02 + 0.01 * grid[:, 2],
+        ]
+    )
+    wall = local @ best.rotations()[0].T + best.centers[0]
+    points = np.concatenate([shard["points"], wall])
+    normals = np.concatenate([shard["normals"], np.tile([0.0, 0.0, 1.0], (len(wall), 1))])
+    plain = plan(ncd, points, normals)
+    kept = plan(LearnedPolicy(name="ncd-housing", housing_check=True), points, normals)
+    blocked = housing_collisions(points, plain) > 0
+    assert blocked.any() and not blocked.all()  # the scene tests both branches
+    assert np.array_equal(kept.to_array(), plain[~blocked].to_array())  # same order, minus those
 
 
 @needs_weights
