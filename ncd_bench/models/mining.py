@@ -123,7 +123,9 @@ def mine_candidates(
         for s in shards
         if not (Path(s["file"]).stem in scenes and (out / f"{Path(s['file']).stem}.npz").is_file())
     ]
-    job = functools.partial(_mine_shard, weights=weights, data=data, cfg=cfg)
+    job = functools.partial(
+        _mine_shard, weights=weights, sha256=recipe["weights_sha256"], data=data, cfg=cfg
+    )
     if workers > 1 and len(todo) > 1:
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(
@@ -148,10 +150,10 @@ def mine_candidates(
 
 
 def _mine_shard(
-    shard: Mapping[str, Any], weights: Path, data: Path, cfg: MiningConfig
+    shard: Mapping[str, Any], weights: Path, sha256: str, data: Path, cfg: MiningConfig
 ) -> tuple[str, np.ndarray, np.ndarray]:
     """(shard name, candidates ``(M, 9)`` float32, their exact collision flags) of one shard."""
-    model = _cached_model(weights)
+    model = _cached_model(weights, sha256)
     index = int(shard["index"])
     arrays = load_shard(data / shard["file"])
     infer = InferenceConfig(views_per_seed=cfg.views_per_seed, bins_per_view=cfg.bins_per_view)
@@ -178,8 +180,9 @@ def _one_thread() -> None:
 
 
 @functools.lru_cache(maxsize=2)
-def _cached_model(weights: Path) -> NCDGraspNet:
-    """The network of ``weights``, loaded once per process."""
+def _cached_model(weights: Path, sha256: str) -> NCDGraspNet:
+    """The network of ``weights``, loaded once per process (keyed by content: a file rewritten
+    in place is loaded again)."""
     return load_model(weights)[0]
 
 
