@@ -37,6 +37,7 @@ from tqdm import tqdm
 from ncd_bench.config import ConfigError, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.models.evaluate import binary_metrics
 from ncd_bench.models.losses import LossConfig, scene_loss
 from ncd_bench.models.mining import load_mined
 from ncd_bench.models.network import (
@@ -209,9 +210,8 @@ def _validate(
     their pairs (and on their mined candidates, where there are some)."""
     model.eval()
     sums: dict[str, float] = {}
-    # (tp, tn, fp, fn), positive = free, on the shards' NCD pairs and the mined candidates
-    ncd_counts = np.zeros(4, dtype=np.int64)
-    cand_counts = np.zeros(4, dtype=np.int64)
+    # (truth, prediction) of "free" on the shards' NCD pairs and on the mined candidates
+    decisions: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"ncd": [], "cand": []}
     for i, (_, arrays, targets) in enumerate(scenes):
         rng = np.random.default_rng([cfg.seed, 1, i])
         out = scene_loss(model, arrays, targets, cfg.loss, rng, device)
@@ -221,35 +221,22 @@ def _validate(
         pts = torch.from_numpy(arrays["points"].astype(np.float32)).to(device)
         nrm = torch.from_numpy(arrays["normals"].astype(np.float32)).to(device)
         fields = model.fields(pts, nrm)
-        for prefix, counts in (("ncd", ncd_counts), ("cand", cand_counts)):
+        for prefix, pairs in decisions.items():
             if f"{prefix}_grasps" not in arrays:
                 continue
             g = torch.from_numpy(arrays[f"{prefix}_grasps"].astype(np.float32)).to(device)
             pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
-            free = arrays[f"{prefix}_collision"] == 0
-            counts += np.array(
-                [
-                    (pred_free & free).sum(),
-                    (~pred_free & ~free).sum(),
-                    (pred_free & ~free).sum(),
-                    (~pred_free & free).sum(),
-                ]
-            )
+            pairs.append((arrays[f"{prefix}_collision"] == 0, pred_free))
     model.train()
     res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
-    tp, tn, fp, fn = ncd_counts
-    if ncd_counts.sum():
-        res["val_ncd_accuracy"] = float((tp + tn) / ncd_counts.sum())
-        res["val_ncd_balanced_accuracy"] = _balanced_accuracy(ncd_counts)
-    if cand_counts.sum():
-        res["val_ncd_candidate_balanced_accuracy"] = _balanced_accuracy(cand_counts)
+    for prefix, key in (("ncd", "val_ncd"), ("cand", "val_ncd_candidate")):
+        if decisions[prefix]:
+            truth, pred = (np.concatenate(x) for x in zip(*decisions[prefix], strict=True))
+            m = binary_metrics(truth, pred.astype(np.float64))
+            if prefix == "ncd":
+                res["val_ncd_accuracy"] = m["accuracy"]
+            res[f"{key}_balanced_accuracy"] = m["balanced_accuracy"]
     return res
-
-
-def _balanced_accuracy(counts: np.ndarray) -> float:
-    """Balanced accuracy of ``(tp, tn, fp, fn)`` counts."""
-    tp, tn, fp, fn = (int(c) for c in counts)
-    return 0.5 * (tp / max(tp + fn, 1) + tn / max(tn + fp, 1))
 
 
 def _plot(csv_path: Path, png_path: Path) -> None:
