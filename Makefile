@@ -26,7 +26,7 @@ test-fast: $(STAMP)
 # `ncd` is the paper's method, `grasp-only` its baseline; the `-housing` variants add a check of
 # the palm housing that the paper's collision region leaves out; `oracle` is the upper bound of
 # a perfect detector (ground-truth meshes), `random` the lower bound.
-BENCH_POLICIES ?= ncd ncd-housing ncd-refine grasp-only grasp-only-housing antipodal oracle random
+BENCH_POLICIES ?= ncd ncd-body ncd-housing ncd-refine grasp-only grasp-only-housing antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)
@@ -36,10 +36,13 @@ bench: $(STAMP)
 # Regenerates the shipped weights from scratch: training data of tasks/train_scenes.yaml (the
 # real-robot table's piles over the whole object set, its non-novel objects only), then three
 # training stages, each starting from the one before; the third also learns from the detector's
-# own candidates, mined with the second stage's weights (resumable: rerun after a crash).
+# own candidates, mined with the second stage's weights. Then the `ncd-body` weights: a fourth
+# stage from the third, its NCD trained on the GSR and the palm housing, on candidates mined
+# with the third stage's weights (resumable: rerun after a crash).
 TRAIN_SCENES ?= 160
 TRAIN_DATA ?= data/train_scenes
 WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
+BODY_WEIGHTS ?= ncd_bench/models/weights/ncd_procedural_body.pt
 train: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data ../../$(TRAIN_DATA) --resume
@@ -47,6 +50,9 @@ train: $(STAMP)
 	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data ../../$(TRAIN_DATA) \
 		--candidates ../../$(TRAIN_DATA)-mined --resume --install $(WEIGHTS)
+	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage3/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined3 --workers 2
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data ../../$(TRAIN_DATA) \
+		--candidates ../../$(TRAIN_DATA)-mined3 --resume --install $(BODY_WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12
@@ -54,6 +60,7 @@ eval-ncd: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --split test-seen --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-seen --workers 2
 	$(VENV)/bin/ncd-bench datagen train_scenes --split test-novel --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-novel --workers 2
 	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --out out/ncd_eval
+	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --weights $(BODY_WEIGHTS) --out out/ncd_eval_body
 	$(PY) bench/bench_ncd.py --data $(TRAIN_DATA)-test-seen --json out/ncd_eval/speed.json
 
 figures: $(STAMP)

@@ -58,7 +58,9 @@ if TYPE_CHECKING:
     import torch
 
 __all__ = [
+    "COLLISION_REGIONS",
     "DEFAULT_EMPTY_MIN_POINTS",
+    "CollisionRegion",
     "GsrCounts",
     "PointIndex",
     "empty_grasps",
@@ -66,8 +68,10 @@ __all__ = [
     "grasp_collisions",
     "grasp_collisions_torch",
     "grown_gsr",
-    "housing_collisions",
     "gsr_counts",
+    "housing_collisions",
+    "housing_region",
+    "region_collides",
     "gsr_counts_torch",
 ]
 
@@ -1101,41 +1105,72 @@ def grown_gsr(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[Grasp
     return GraspBatch.from_array(a), grown
 
 
-def housing_collisions(
-    points: npt.ArrayLike,
-    grasps: GraspBatch | npt.ArrayLike,
-    spec: GripperSpec = ROBOTIQ_2F85,
-    chunk: int = 16,
-) -> npt.NDArray[np.int64]:
-    """Points inside the palm housing of each grasp's final pose, ``(M,)``.
+def housing_region(
+    grasps: GraspBatch | npt.ArrayLike, spec: GripperSpec = ROBOTIQ_2F85, grow: float = 0.0
+) -> tuple[GraspBatch, GripperSpec]:
+    """The grasps and spec whose GSR is each grasp's palm-housing box at its final pose, grown
+    by ``grow`` [m] on every face (< 0: shrunk).
 
-    Not part of the paper's C(P, G): its GSR is a 2 cm slab through the fingers (h), while the
-    2F-85's housing is a box ``HOUSING_LENGTH`` deep behind the palm face (``x`` in
-    ``[d - L - HOUSING_LENGTH, d - L)``), ``2 PALM_HALF_Y`` wide and ``2 PALM_HALF_Z`` tall.
-    A neighbour beside the finger plane hits the housing without entering the GSR; this counts
-    those points, for the learned policies' optional housing check.
+    Not part of the paper's C(P, G): its GSR is a 2 cm slab through the fingers (``h``), while
+    the 2F-85's housing is a box ``HOUSING_LENGTH`` deep behind the palm face (``x`` in
+    ``[d - L - HOUSING_LENGTH, d - L]``), ``2 PALM_HALF_Y`` wide and ``2 PALM_HALF_Z`` tall, so
+    a neighbour beside the finger plane hits the housing without entering the GSR. With zero
+    width the GSR's closing region is empty and its fingers merge into one box ``|y| <= w_f``:
+    a grasp of width 0 and depth ``d - L`` with ``w_f = PALM_HALF_Y``, ``h = 2 PALM_HALF_Z``,
+    ``L = HOUSING_LENGTH`` and no base or approach volume has exactly the housing as its GSR,
+    so the housing is counted by the same exact, culled kernels as the GSR.
     """
     from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
 
-    p = _check_points(points)
+    a = _as_batch(grasps).to_array()
+    a[:, 8] += grow - spec.finger_length
+    a[:, 7] = 0.0
+    box = dataclasses.replace(
+        spec,
+        finger_width=PALM_HALF_Y + grow,
+        height=2 * (PALM_HALF_Z + grow),
+        finger_length=HOUSING_LENGTH + 2 * grow,
+        base_depth=0.0,
+        approach_distance=0.0,
+    )
+    return GraspBatch.from_array(a), box
+
+
+def housing_collisions(
+    points: PointIndex | npt.ArrayLike,
+    grasps: GraspBatch | npt.ArrayLike,
+    spec: GripperSpec = ROBOTIQ_2F85,
+) -> npt.NDArray[np.int64]:
+    """Points inside the palm housing of each grasp's final pose, ``(M,)``
+    (:func:`housing_region`). ``points`` is an ``(N, 3)`` cloud or a :class:`PointIndex`."""
+    batch, box = housing_region(grasps, spec)
+    return gsr_counts(points, batch, box).collisions
+
+
+#: What a collision check tests: the paper's GSR (``"gsr"``), or the GSR and the palm housing
+#: (``"body"``, :func:`housing_region`), the whole 2F-85 around the fingers.
+CollisionRegion = Literal["gsr", "body"]
+COLLISION_REGIONS: tuple[str, ...] = ("gsr", "body")
+
+
+def region_collides(
+    points: PointIndex | npt.ArrayLike,
+    grasps: GraspBatch | npt.ArrayLike,
+    region: CollisionRegion = "gsr",
+    spec: GripperSpec = ROBOTIQ_2F85,
+    grow: float = 0.0,
+) -> npt.NDArray[np.bool_]:
+    """True where a point lies in the grasp's collision ``region`` (``"gsr"``: C(P, G) > 0),
+    every volume of it grown by ``grow`` [m] on every face (< 0: shrunk; :func:`grown_gsr`)."""
+    if region not in COLLISION_REGIONS:
+        raise ValueError(f"region must be one of {COLLISION_REGIONS}, got {region!r}")
+    cloud = _as_cloud(points)
     batch = _as_batch(grasps)
-    out = np.zeros(len(batch), dtype=np.int64)
-    if len(batch) == 0 or len(p) == 0:
-        return out
-    r = batch.rotations()
-    palm_face = batch.depths - spec.finger_length
-    for i in range(0, len(batch), chunk):
-        sl = slice(i, i + chunk)
-        local = (
-            np.einsum("nj,mjk->mnk", p, r[sl])
-            - np.einsum("mj,mjk->mk", batch.centers[sl], r[sl])[:, None, :]
-        )
-        x = local[..., 0] - palm_face[sl, None]
-        inside = (x < 0.0) & (x >= -HOUSING_LENGTH)
-        inside &= np.abs(local[..., 1]) <= PALM_HALF_Y
-        inside &= np.abs(local[..., 2]) <= PALM_HALF_Z
-        out[sl] = inside.sum(axis=1)
-    return out
+    hit = grasp_collides(cloud, *grown_gsr(batch, spec, grow))
+    if region == "body":
+        box_grasps, box = housing_region(batch, spec, grow)
+        hit |= gsr_counts(cloud, box_grasps, box).collisions > 0
+    return hit
 
 
 def empty_grasps(

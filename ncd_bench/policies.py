@@ -30,7 +30,7 @@ from ncd_bench.perception import Observation
 from ncd_bench.scene import TABLE_TOP_Z
 
 #: The learned policies; ``NAME@WEIGHTS`` runs one with another weight file.
-LEARNED_POLICIES = ("ncd", "grasp-only", "ncd-housing", "grasp-only-housing")
+LEARNED_POLICIES = ("ncd", "grasp-only", "ncd-housing", "grasp-only-housing", "ncd-body")
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
 
@@ -326,6 +326,15 @@ def _ncd_housing_policy() -> Policy:
     from ncd_bench.models.policy import LearnedPolicy
 
     return LearnedPolicy(name="ncd-housing", use_ncd=True, housing_check=True)
+
+
+@register_policy("ncd-body")
+def _ncd_body_policy() -> Policy:
+    """``ncd`` with the NCD trained on the whole gripper body around the fingers: the paper's
+    GSR plus the 2F-85's palm housing (``ModelConfig.ncd_region = "body"``)."""
+    from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS, LearnedPolicy
+
+    return LearnedPolicy(name="ncd-body", use_ncd=True, weights=SHIPPED_BODY_WEIGHTS)
 
 
 @register_policy("grasp-only")

@@ -13,6 +13,7 @@ from ncd_bench.collision import (
     grasp_collides,
     grasp_collisions,
     grasp_collisions_torch,
+    grown_gsr,
     gsr_counts,
     gsr_counts_torch,
 )
@@ -678,3 +679,44 @@ def test_housing_counts_points_of_the_palm_box_only() -> None:
         world = np.concatenate([local_in, local_out]) @ r[k].T + grasps.centers[k]
         assert housing_collisions(world, grasps[k : k + 1])[0] == len(local_in), k
     assert housing_collisions(np.zeros((0, 3)), grasps).tolist() == [0] * 6
+
+
+def test_housing_region_is_the_palm_box_and_grows_by_the_margin() -> None:
+    from ncd_bench.collision import housing_collisions, region_collides
+    from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
+
+    rng = np.random.default_rng(11)
+    rows = np.column_stack(
+        [
+            rng.uniform(-0.05, 0.05, (40, 3)),
+            rng.normal(size=(40, 3)),
+            rng.uniform(-np.pi, np.pi, 40),
+            rng.uniform(0.0, 0.085, 40),
+            rng.uniform(0.01, 0.04, 40),
+        ]
+    )
+    grasps = GraspBatch.from_array(rows)
+    points = rng.uniform(-0.25, 0.25, (300, 3))
+    r, face = grasps.rotations(), grasps.depths - ROBOTIQ_2F85.finger_length
+    local = (
+        np.einsum("nj,mjk->mnk", points, r) - np.einsum("mj,mjk->mk", grasps.centers, r)[:, None, :]
+    )
+
+    def brute(grow: float) -> np.ndarray:
+        x = local[..., 0] - face[:, None]
+        inside = (x <= grow) & (x >= -HOUSING_LENGTH - grow)
+        inside &= np.abs(local[..., 1]) <= PALM_HALF_Y + grow
+        inside &= np.abs(local[..., 2]) < PALM_HALF_Z + grow
+        return inside.sum(axis=1)
+
+    assert np.array_equal(housing_collisions(points, grasps), brute(0.0))
+    assert brute(0.0).sum() > 0
+    gsr = grasp_collides(points, grasps)
+    for grow in (-0.002, 0.0, 0.002):
+        body = region_collides(points, grasps, "body", grow=grow)
+        gsr_g = grasp_collides(points, *grown_gsr(grasps, ROBOTIQ_2F85, grow))
+        assert np.array_equal(body, gsr_g | (brute(grow) > 0)), grow
+    assert np.array_equal(region_collides(points, grasps, "gsr"), gsr)
+    assert (region_collides(points, grasps, "body") & ~gsr).any()  # the housing adds some
+    with pytest.raises(ValueError, match="region"):
+        region_collides(points, grasps, "arm")  # type: ignore[arg-type]

@@ -13,15 +13,15 @@ import torch
 import yaml
 from conftest import light_datagen_config
 
-from ncd_bench.collision import grasp_collides
+from ncd_bench.collision import grasp_collides, housing_collisions
 from ncd_bench.config import ConfigError, load_task
 from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.evaluate import CLEAR_MARGINS, evaluate_ncd
-from ncd_bench.models.losses import LossConfig, _ncd_pairs
+from ncd_bench.models.losses import LossConfig, _ncd_pairs, ncd_labels
 from ncd_bench.models.mining import MiningConfig, load_mined, mine_candidates
-from ncd_bench.models.network import NCDGraspNet, load_model, save_model
+from ncd_bench.models.network import ModelConfig, NCDGraspNet, load_model, save_model
 from ncd_bench.models.policy import SHIPPED_WEIGHTS
 from ncd_bench.models.train import TrainConfig, load_train_config, train
 
@@ -149,3 +149,54 @@ def test_mining_in_worker_processes_gives_the_same_candidates(
         with np.load(mined / f"{name}.npz") as a, np.load(tmp_path / f"{name}.npz") as b:
             assert np.allclose(a["grasps"], b["grasps"], atol=1e-5), name
             assert (a["collision"] == b["collision"]).mean() >= 0.99, name
+
+
+def test_mining_labels_the_housing_of_candidates_and_of_the_shard_pairs(
+    dataset: Path, mined: Path
+) -> None:
+    fp = json.loads((dataset / "manifest.json").read_text())["fingerprint"]
+    got = load_mined(mined, fp)["scene_00001"]
+    shard = load_shard(dataset / "scene_00001.npz")
+    complete = shard_collision_points(dataset, 1)
+    for prefix, grasps in (
+        ("cand", got["cand_grasps"]),
+        ("ncd", shard["ncd_grasps"]),
+        ("label", shard["label_grasps"]),
+    ):
+        truth = housing_collisions(complete, GraspBatch.from_array(grasps)) > 0
+        assert np.array_equal(got[f"{prefix}_housing"] == 1, truth), prefix
+    # the housing adds collisions the GSR misses, and the body labels are their union
+    union = ncd_labels({**shard, **got}, "cand", "body")
+    assert np.array_equal(union, got["cand_collision"] | got["cand_housing"])
+    assert union.sum() >= got["cand_collision"].sum()
+    with pytest.raises(ConfigError, match="ncd_housing"):
+        ncd_labels(shard, "ncd", "body")
+
+
+def test_a_body_stage_starts_from_a_gsr_model_and_trains_on_housing_labels(
+    dataset: Path, mined: Path, weights: Path, tmp_path: Path
+) -> None:
+    cfg_path = tmp_path / "body.yaml"
+    loss = {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16}
+    cfg_path.write_text(
+        yaml.safe_dump(
+            {
+                "data": str(dataset),
+                "out": "run",
+                "init": str(weights),
+                "candidates": str(mined),
+                "epochs": 1,
+                "val_scenes": 1,
+                "model": {"ncd_region": "body"},
+                "loss": {**loss, "ncd_candidate_fraction": 0.5},
+            }
+        )
+    )
+    cfg, base = load_train_config(cfg_path)
+    train(cfg, base, progress=False)
+    model, _ = load_model(tmp_path / "run" / "model.pt")
+    assert model.cfg.ncd_region == "body"
+    entry = evaluate_ncd(model, {"seen": dataset}, max_scenes=1, progress=False)["seen"]
+    assert entry["region"] == "body" and entry["candidates"]["ncd"]["n"] > 0
+    with pytest.raises(ConfigError, match="ncd_region"):
+        TrainConfig(data="d", out="o", model=ModelConfig(ncd_region="body"))

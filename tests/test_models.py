@@ -612,6 +612,11 @@ def test_policy_names_with_weights(tmp_path: Path) -> None:
     assert not p.housing_check
     h = make_policy(f"ncd-housing@{path}")
     assert isinstance(h, LearnedPolicy) and h.use_ncd and h.housing_check
+    from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS
+
+    b = make_policy("ncd-body")
+    assert isinstance(b, LearnedPolicy) and b.use_ncd and b.weights == SHIPPED_BODY_WEIGHTS
+    assert not b.housing_check
     with pytest.raises(NcdBenchError, match="no weights file"):
         make_policy(f"ncd@{tmp_path / 'missing.pt'}")
 
@@ -644,3 +649,37 @@ def test_loss_skips_points_without_a_normal(shard: dict[str, np.ndarray]) -> Non
         model, arrays, SceneTargets(arrays, model.cfg.detector), cfg, np.random.default_rng(0)
     )
     assert torch.isfinite(out["total"])
+
+
+def test_body_keypoints_add_points_inside_the_palm_housing() -> None:
+    from ncd_bench.collision import housing_collisions
+    from ncd_bench.models.ncd import NUM_KEYPOINTS, num_keypoints
+
+    g = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, -1.0, 0.3, 0.04, 0.02]])
+    gsr, body = gsr_keypoints(g), gsr_keypoints(g, "body")
+    assert gsr.shape[1] == NUM_KEYPOINTS and body.shape[1] == num_keypoints("body") > NUM_KEYPOINTS
+    assert torch.equal(body[:, :NUM_KEYPOINTS], gsr)  # the GSR's come first, unchanged
+    extra = body[0, NUM_KEYPOINTS:].double().numpy()
+    for p in extra:
+        assert housing_collisions(p[None], g.double().numpy())[0] == 1
+
+
+def test_init_from_widens_a_gsr_ncd_into_a_body_one_with_the_same_output() -> None:
+    from ncd_bench.models.network import ModelConfig, init_from
+
+    torch.manual_seed(0)
+    source = NCDGraspNet().eval()
+    body = NCDGraspNet(ModelConfig(ncd_region="body")).eval()
+    init_from(body, source)
+    pts = torch.rand(500, 3) * torch.tensor([0.3, 0.3, 0.1]) + torch.tensor([-0.15, -0.15, 0.0])
+    nrm = torch.nn.functional.normalize(torch.randn(500, 3), dim=1)
+    g = torch.tensor([[0.0, 0.0, 0.05, 0.0, 0.0, -1.0, 0.3, 0.04, 0.02]] * 3)
+    g[:, 0] = torch.tensor([-0.05, 0.0, 0.05])
+    with torch.no_grad():
+        want = source.ncd(source.fields(pts, nrm), g)
+        got = body.ncd(body.fields(pts, nrm), g)
+    assert torch.allclose(got, want, atol=1e-5)
+    with pytest.raises(NcdBenchError, match="init weights"):
+        init_from(source, body)  # a body NCD cannot start a GSR one
+    with pytest.raises(ConfigError, match="ncd_region"):
+        ModelConfig(ncd_region="arm")

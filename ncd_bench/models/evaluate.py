@@ -39,10 +39,9 @@ import torch
 from scipy.stats import rankdata
 from tqdm import tqdm
 
-from ncd_bench.collision import grasp_collides, grown_gsr
+from ncd_bench.collision import PointIndex, region_collides
 from ncd_bench.datagen import load_shard, shard_collision_points
 from ncd_bench.grasp import GraspBatch
-from ncd_bench.gripper import ROBOTIQ_2F85
 from ncd_bench.models.network import NCDGraspNet
 
 __all__ = ["CLEAR_MARGINS", "binary_metrics", "evaluate_ncd", "ncd_probabilities"]
@@ -123,21 +122,32 @@ def evaluate_ncd(
             raise FileNotFoundError(f"no shards in {folder} for split {split}")
         truth, f_all, exact_obs, near = [], [], [], []
         cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        region = model.cfg.ncd_region
         for path in tqdm(files, desc=f"NCD eval {split}", disable=not progress, leave=False):
             a = load_shard(path)
+            index = int(path.stem.split("_")[1])
+            complete = (
+                PointIndex(shard_collision_points(folder, index))
+                if candidates or region != "gsr"
+                else None
+            )
             if candidates:
-                cand.append(_candidate_pairs(model, a, Path(folder), int(path.stem.split("_")[1])))
+                cand.append(_candidate_pairs(model, a, complete))
             f = ncd_probabilities(model, a["points"], a["normals"], a["ncd_grasps"])
-            truth.append(a["ncd_collision"] == 1)
+            if region == "gsr":
+                truth.append(a["ncd_collision"] == 1)
+            else:  # the shard's labels are the GSR's: add the housing's
+                pairs = GraspBatch.from_array(a["ncd_grasps"])
+                truth.append(region_collides(complete, pairs, region))
             f_all.append(f)
             exact_obs.append(
-                grasp_collides(
-                    a["points"].astype(np.float64), GraspBatch.from_array(a["ncd_grasps"])
+                region_collides(
+                    a["points"].astype(np.float64), GraspBatch.from_array(a["ncd_grasps"]), region
                 )
             )
             near.append(a["ncd_near_miss"] == 1)
         t, f, e, nm = (np.concatenate(x) for x in (truth, f_all, exact_obs, near))
-        entry: dict[str, Any] = {"scenes": len(files)}
+        entry: dict[str, Any] = {"scenes": len(files), "region": region}
         for kind, sel in (("all", np.ones_like(t)), ("surface", ~nm), ("near_miss", nm)):
             entry[kind] = {
                 "ncd": binary_metrics(t[sel], 1.0 - f[sel]),
@@ -163,24 +173,24 @@ def evaluate_ncd(
 
 
 def _candidate_pairs(
-    model: NCDGraspNet, arrays: dict[str, np.ndarray], folder: Path, index: int
+    model: NCDGraspNet, arrays: dict[str, np.ndarray], complete: PointIndex
 ) -> tuple[np.ndarray, ...]:
     """(truth on the complete geometry, NCD f, exact check on the observed cloud, then one
     "label clear of the boundary" mask per :data:`CLEAR_MARGINS`) of every candidate the
-    detector proposes on a shard's cloud."""
+    detector proposes on a shard's cloud, all in the model's collision region."""
     plan = model.plan(arrays["points"], arrays["normals"], use_ncd=True)
     grasps = plan.candidates
     if len(grasps) == 0:
         return (np.zeros(0, bool), np.zeros(0), np.zeros(0, bool)) + tuple(
             np.zeros(0, bool) for _ in CLEAR_MARGINS
         )
-    complete = shard_collision_points(folder, index)
-    truth = grasp_collides(complete, grasps)
-    observed = grasp_collides(arrays["points"].astype(np.float64), grasps)
+    region = model.cfg.ncd_region
+    truth = region_collides(complete, grasps, region)
+    observed = region_collides(arrays["points"].astype(np.float64), grasps, region)
     clear = []
     for margin in CLEAR_MARGINS:
-        shrunk = grasp_collides(complete, *grown_gsr(grasps, ROBOTIQ_2F85, -margin))
-        grown = grasp_collides(complete, *grown_gsr(grasps, ROBOTIQ_2F85, margin))
+        shrunk = region_collides(complete, grasps, region, grow=-margin)
+        grown = region_collides(complete, grasps, region, grow=margin)
         clear.append(np.where(truth, shrunk, ~grown))
     return (truth, np.asarray(plan.f, dtype=np.float64), observed, *clear)
 
@@ -210,7 +220,8 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
                 )
     lines.append("")
     lines.append(
-        "Positive class: the grasp collides (exact C(P, G) > 0 on the complete scene geometry). "
-        "NCD and the exact check on the observed cloud both see only the fused camera cloud."
+        "Positive class: the grasp collides (exact C(P, G) > 0 on the complete scene geometry; "
+        "for an NCD of the `body` region, a point in the GSR or the palm housing). NCD and the "
+        "exact check on the observed cloud both see only the fused camera cloud."
     )
     return "\n".join(lines) + "\n"

@@ -34,7 +34,7 @@ from ncd_bench.models.network import NCDGraspNet
 from ncd_bench.models.targets import GRASPNESS_SCALE, SceneTargets
 from ncd_bench.regularizers import PointCloudSDF, RegularizerConfig, regularization
 
-__all__ = ["LossConfig", "scene_loss"]
+__all__ = ["LossConfig", "ncd_labels", "scene_loss"]
 
 
 @dataclass(frozen=True)
@@ -103,8 +103,29 @@ def _balanced(collision: np.ndarray, n: int, rng: np.random.Generator) -> np.nda
     )
 
 
+def ncd_labels(arrays: dict[str, np.ndarray], prefix: str, region: str) -> np.ndarray:
+    """NCD's targets for the grasps ``{prefix}_grasps``: uint8, 1 = collides in ``region``.
+
+    ``"gsr"``: the exact C(P, G) > 0 (``{prefix}_collision``); ``"body"``: that or a point in
+    the palm housing (``{prefix}_housing``, labelled by ``ncd-bench mine``).
+
+    Raises:
+        ConfigError: ``"body"`` without housing labels.
+    """
+    collision = arrays[f"{prefix}_collision"]
+    if region == "gsr":
+        return collision
+    if f"{prefix}_housing" not in arrays:
+        raise ConfigError(
+            f"an NCD of region {region!r} needs {prefix}_housing labels: mine the training data "
+            "with `ncd-bench mine` (it labels the housing of every NCD pair) and pass the folder "
+            "as candidates"
+        )
+    return collision | arrays[f"{prefix}_housing"]
+
+
 def _ncd_pairs(
-    arrays: dict[str, np.ndarray], cfg: LossConfig, rng: np.random.Generator
+    arrays: dict[str, np.ndarray], cfg: LossConfig, rng: np.random.Generator, region: str = "gsr"
 ) -> tuple[np.ndarray, np.ndarray]:
     """This step's NCD training grasps ``(P, 9)`` and their collision flags ``(P,)``."""
     picks_g, picks_c = [], []
@@ -117,14 +138,15 @@ def _ncd_pairs(
                 f"loss.{name} > 0, but the scene has no {prefix}_grasps (mined candidates "
                 "come with TrainConfig.candidates)"
             )
-        pick = _balanced(arrays[f"{prefix}_collision"], n, rng)
+        labels = ncd_labels(arrays, prefix, region)
+        pick = _balanced(labels, n, rng)
         picks_g.append(arrays[f"{prefix}_grasps"][pick])
-        picks_c.append(arrays[f"{prefix}_collision"][pick])
+        picks_c.append(labels[pick])
     k_all = len(arrays["ncd_grasps"])
     n_ncd = min(cfg.ncd_pairs - sum(len(c) for c in picks_c), k_all)
     pick = rng.choice(k_all, n_ncd, replace=False)
     picks_g.append(arrays["ncd_grasps"][pick])
-    picks_c.append(arrays["ncd_collision"][pick])
+    picks_c.append(ncd_labels(arrays, "ncd", region)[pick])
     return np.concatenate(picks_g), np.concatenate(picks_c)
 
 
@@ -218,7 +240,7 @@ def scene_loss(
 
     # --- L_collision (eq. 6) ------------------------------------------------------------------
     if cfg.use_collision:
-        grasps_np, collide_np = _ncd_pairs(arrays, cfg, rng)
+        grasps_np, collide_np = _ncd_pairs(arrays, cfg, rng, model.cfg.ncd_region)
         g = torch.from_numpy(grasps_np.astype(np.float32)).to(device)
         free = torch.from_numpy(1.0 - collide_np.astype(np.float32)).to(device)
         logits = model.ncd(fields, g)

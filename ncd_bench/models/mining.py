@@ -11,7 +11,10 @@ NCD pairs from them (``loss.ncd_candidate_fraction``, ``TrainConfig.candidates``
 hard examples, as in hard-negative mining.
 
 Output folder: ``scene_XXXXX.npz`` per shard (``grasps`` ``(M, 9)`` float32, ``collision``
-``(M,)`` uint8) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
+``(M,)`` uint8, ``housing`` ``(M,)`` uint8: a point of the complete geometry in the palm
+housing, :func:`~ncd_bench.collision.housing_region`; and the housing flags of the shard's own
+NCD pairs and label grasps, ``ncd_housing`` and ``label_housing``, which an NCD trained on the
+``"body"`` region needs) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
 inference settings; a rerun resumes, and refuses a folder mined from other data or weights.
 """
 
@@ -31,7 +34,7 @@ import torch
 from tqdm import tqdm
 
 from ncd_bench.assets.pipeline import file_sha256
-from ncd_bench.collision import grasp_collides
+from ncd_bench.collision import PointIndex, grasp_collides, housing_collisions
 from ncd_bench.datagen import MANIFEST_NAME, load_shard, shard_collision_points
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
@@ -98,6 +101,7 @@ def mine_candidates(
     load_model(weights)  # fails early and clearly on missing or mismatched weights
     recipe = {
         "data_fingerprint": data_manifest["fingerprint"],
+        "housing_labels": True,
         "weights_sha256": file_sha256(weights),
         "config": {
             "draws": cfg.draws,
@@ -131,15 +135,19 @@ def mine_candidates(
         pool = ProcessPoolExecutor(
             min(workers, len(todo)), mp_context=context, initializer=_one_thread
         )
-        results: Iterable[tuple[str, np.ndarray, np.ndarray]] = pool.map(job, todo)
+        results: Iterable[tuple[str, dict[str, np.ndarray]]] = pool.map(job, todo)
     else:
         pool, results = None, map(job, todo)
     try:
-        for name, g, collides in tqdm(
+        for name, arrays in tqdm(
             results, total=len(todo), desc="mining candidates", unit="scene", disable=not progress
         ):
-            _write_npz(out / f"{name}.npz", grasps=g, collision=collides.astype(np.uint8))
-            scenes[name] = {"candidates": len(g), "colliding": int(collides.sum())}
+            _write_npz(out / f"{name}.npz", **arrays)
+            scenes[name] = {
+                "candidates": len(arrays["grasps"]),
+                "colliding": int(arrays["collision"].sum()),
+                "housing": int(arrays["housing"].sum()),
+            }
             _write_manifest(mined_path, {**recipe, "scenes": scenes})
     finally:
         if pool is not None:
@@ -151,8 +159,8 @@ def mine_candidates(
 
 def _mine_shard(
     shard: Mapping[str, Any], weights: Path, sha256: str, data: Path, cfg: MiningConfig
-) -> tuple[str, np.ndarray, np.ndarray]:
-    """(shard name, candidates ``(M, 9)`` float32, their exact collision flags) of one shard."""
+) -> tuple[str, dict[str, np.ndarray]]:
+    """(shard name, its arrays of the mining folder: module docstring) of one shard."""
     model = _cached_model(weights, sha256)
     index = int(shard["index"])
     arrays = load_shard(data / shard["file"])
@@ -168,10 +176,19 @@ def _mine_shard(
         )
         grasps.append(plan.candidates.to_array())
     g = np.concatenate(grasps).astype(np.float32)
-    collides = grasp_collides(
-        shard_collision_points(data, index), GraspBatch.from_array(g.astype(np.float64))
-    )
-    return Path(shard["file"]).stem, g, collides
+    cloud = PointIndex(shard_collision_points(data, index))
+
+    def housing(a: np.ndarray) -> np.ndarray:
+        return (housing_collisions(cloud, a.astype(np.float64)) > 0).astype(np.uint8)
+
+    batch = GraspBatch.from_array(g.astype(np.float64))
+    return Path(shard["file"]).stem, {
+        "grasps": g,
+        "collision": grasp_collides(cloud, batch).astype(np.uint8),
+        "housing": housing(g),
+        "ncd_housing": housing(arrays["ncd_grasps"]),
+        "label_housing": housing(arrays["label_grasps"]),
+    }
 
 
 def _one_thread() -> None:
@@ -193,7 +210,9 @@ def _write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
 
 
 def load_mined(folder: str | Path, data_fingerprint: str) -> dict[str, dict[str, np.ndarray]]:
-    """Mined candidates per shard name (``scene_XXXXX``): ``cand_grasps``, ``cand_collision``.
+    """Mined candidates per shard name (``scene_XXXXX``): ``cand_grasps``, ``cand_collision``,
+    ``cand_housing``, and the housing flags of the shard's pairs, ``ncd_housing`` and
+    ``label_housing`` (missing from folders mined before housing labels existed).
 
     Raises:
         NcdBenchError: no mining manifest, or one mined from data of another fingerprint.
@@ -218,4 +237,11 @@ def load_mined(folder: str | Path, data_fingerprint: str) -> dict[str, dict[str,
                 "cand_grasps": z["grasps"].astype(np.float32),
                 "cand_collision": z["collision"].astype(np.uint8),
             }
+            for key, as_key in (
+                ("housing", "cand_housing"),
+                ("ncd_housing", "ncd_housing"),
+                ("label_housing", "label_housing"),
+            ):
+                if key in z.files:
+                    out[name][as_key] = z[key].astype(np.uint8)
     return out

@@ -31,6 +31,8 @@ from ncd_bench.gripper import (
     FINGER_WIDTH,
     GSR_BASE_DEPTH,
     MAX_WIDTH,
+    PALM_HALF_Y,
+    PALM_HALF_Z,
     PREGRASP_DISTANCE,
 )
 from ncd_bench.models.backbone import GridSpec, sample_field
@@ -43,6 +45,7 @@ __all__ = [
     "bf16_supported",
     "decoder_precision",
     "gsr_keypoints",
+    "num_keypoints",
     "positional_encoding",
 ]
 
@@ -81,44 +84,60 @@ def positional_encoding(x: torch.Tensor, num_frequencies: int) -> torch.Tensor:
     return torch.cat([x, enc], dim=-1)
 
 
-def _keypoint_table() -> tuple[list[tuple[float, float, float]], int]:
-    # Grasp-frame keypoints as (x relative to the fingertips d, y side factor, y offset): the
-    # point is (d + dx, side * (w / 2 + off), 0). Side 0 is the grasp axis.
+def _keypoint_table(region: str) -> list[tuple[float, float, float, float]]:
+    # Grasp-frame keypoints as (x relative to the fingertips d, y per half width, y offset, z):
+    # the point is (d + dx, y_w * w / 2 + y_0, z).
     mid = FINGER_WIDTH / 2
     palm = -FINGER_LENGTH - GSR_BASE_DEPTH / 2
     approach = -FINGER_LENGTH - GSR_BASE_DEPTH
     rows = [
-        (0.0, -1, mid),  # fingertips
-        (0.0, 1, mid),
-        (-FINGER_LENGTH / 2, -1, mid),  # finger middles
-        (-FINGER_LENGTH / 2, 1, mid),
-        (-FINGER_LENGTH, -1, mid),  # finger roots
-        (-FINGER_LENGTH, 1, mid),
-        (palm, -1, mid),  # palm: both ends and the middle
-        (palm, 0, 0.0),
-        (palm, 1, mid),
-        (approach - PREGRASP_DISTANCE / 3, 0, 0.0),  # the path swept from the pre-grasp pose
-        (approach - 2 * PREGRASP_DISTANCE / 3, 0, 0.0),
+        (0.0, -1, -mid, 0.0),  # fingertips
+        (0.0, 1, mid, 0.0),
+        (-FINGER_LENGTH / 2, -1, -mid, 0.0),  # finger middles
+        (-FINGER_LENGTH / 2, 1, mid, 0.0),
+        (-FINGER_LENGTH, -1, -mid, 0.0),  # finger roots
+        (-FINGER_LENGTH, 1, mid, 0.0),
+        (palm, -1, -mid, 0.0),  # palm: both ends and the middle
+        (palm, 0, 0.0, 0.0),
+        (palm, 1, mid, 0.0),
+        (approach - PREGRASP_DISTANCE / 3, 0, 0.0, 0.0),  # the path swept from the pre-grasp
+        (approach - 2 * PREGRASP_DISTANCE / 3, 0, 0.0, 0.0),
     ]
-    return rows, len(rows) + 1  # + the centre
+    if region == "body":
+        # The palm housing (collision.housing_region), where a neighbour beside the finger
+        # plane touches it: the four corners of a cross-section 2 cm behind the palm face and
+        # the middles of the top and bottom faces 6 cm behind it, each well inside the box.
+        near, far = -FINGER_LENGTH - 0.02, -FINGER_LENGTH - 0.06
+        y, z = 0.7 * PALM_HALF_Y, 0.7 * PALM_HALF_Z
+        rows += [(near, 0, sy * y, sz * z) for sy in (-1, 1) for sz in (-1, 1)]
+        rows += [(far, 0, 0.0, sz * z) for sz in (-1, 1)]
+    return rows
 
 
-_KEYPOINTS, NUM_KEYPOINTS = _keypoint_table()
+def num_keypoints(region: str = "gsr") -> int:
+    """Keypoints of ``z(G)`` for NCD trained on collision ``region`` (``"gsr"`` or ``"body"``)."""
+    return len(_keypoint_table(region)) + 1  # + the centre
 
 
-def gsr_keypoints(grasps: torch.Tensor) -> torch.Tensor:
-    """World positions ``(M, NUM_KEYPOINTS, 3)`` of the keypoints of ``(M, 9)`` grasps.
+#: Keypoints of the paper's GSR.
+NUM_KEYPOINTS = num_keypoints("gsr")
+
+
+def gsr_keypoints(grasps: torch.Tensor, region: str = "gsr") -> torch.Tensor:
+    """World positions ``(M, K, 3)`` of the keypoints of ``(M, 9)`` grasps.
 
     The centre, then the fingertips, finger middles and roots (left, right, on the finger's
-    mid-plane), three palm points, and two points of the approach path. Differentiable in G.
+    mid-plane), three palm points and two points of the approach path; for ``region="body"``
+    also six points of the palm housing. Differentiable in G.
     """
     x, v, phi, w, d = grasps[:, 0:3], grasps[:, 3:6], grasps[:, 6], grasps[:, 7], grasps[:, 8]
     rot = rotations_torch(v, phi)  # (M, 3, 3), columns: approach, closing, normal
-    table = torch.tensor(_KEYPOINTS, dtype=grasps.dtype, device=grasps.device)
+    table = torch.tensor(_keypoint_table(region), dtype=grasps.dtype, device=grasps.device)
     gx = d[:, None] + table[None, :, 0]
-    gy = table[None, :, 1] * (w[:, None] / 2 + table[None, :, 2])
-    local = torch.stack([gx, gy, torch.zeros_like(gx)], dim=-1)  # (M, K-1, 3)
-    local = torch.cat([torch.zeros_like(local[:, :1]), local], dim=1)
+    gy = table[None, :, 1] * (w[:, None] / 2) + table[None, :, 2]
+    gz = table[None, :, 3].expand_as(gx)
+    local = torch.stack([gx, gy, gz], dim=-1)  # (M, K - 1, 3)
+    local = torch.cat([torch.zeros_like(local[:, :1]), local], dim=1)  # + the centre
     return x[:, None, :] + torch.einsum("mij,mkj->mki", rot, local)
 
 
@@ -130,6 +149,8 @@ class NeuralCollisionDetector(nn.Module):
         field_channels: Channels of the fine + coarse fields (``z`` per keypoint).
         num_frequencies: Positional-encoding frequencies (the paper's 8).
         hidden: Hidden layer sizes (the paper's ``(360, 512, 512, 256)``).
+        region: The collision region it is trained on (:data:`~ncd_bench.collision.CollisionRegion`):
+            ``"body"`` adds keypoints in the palm housing.
     """
 
     def __init__(
@@ -138,12 +159,14 @@ class NeuralCollisionDetector(nn.Module):
         field_channels: int,
         num_frequencies: int = 8,
         hidden: tuple[int, ...] = (360, 512, 512, 256),
+        region: str = "gsr",
     ) -> None:
         super().__init__()
         self.grid = grid
         self.num_frequencies = num_frequencies
+        self.region = region
         enc = 7 * (1 + 2 * num_frequencies)  # x (3), v (3), phi (1)
-        self.input_dim = enc + 2 + NUM_KEYPOINTS * field_channels
+        self.input_dim = enc + 2 + num_keypoints(region) * field_channels
         layers: list[nn.Module] = []
         width = self.input_dim
         for h in hidden:
@@ -166,7 +189,7 @@ class NeuralCollisionDetector(nn.Module):
 
     def latent(self, fields: tuple[torch.Tensor, ...], grasps: torch.Tensor) -> torch.Tensor:
         """``z(G)``: the feature fields read at the grasps' keypoints, ``(M, K * C)``."""
-        keys = gsr_keypoints(grasps)
+        keys = gsr_keypoints(grasps, self.region)
         feats = [sample_field(f, keys, self.grid) for f in fields]
         return torch.cat(feats, dim=-1).flatten(1)
 

@@ -28,8 +28,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from ncd_bench.collision import COLLISION_REGIONS
 from ncd_bench.config import from_dict
-from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.exceptions import ConfigError, NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.labels import LabelConfig
@@ -43,6 +44,7 @@ __all__ = [
     "NCDGraspNet",
     "PlanResult",
     "config_hash",
+    "init_from",
     "load_model",
     "save_model",
 ]
@@ -114,6 +116,9 @@ class ModelConfig:
         detector: Sizes of the grasp heads.
         ncd_frequencies: Positional-encoding frequencies of the NCD (paper: 8).
         ncd_hidden: Hidden layers of the NCD decoder (paper: 360, 512, 512, 256).
+        ncd_region: The collision region NCD learns (:data:`~ncd_bench.collision.CollisionRegion`):
+            the paper's GSR (``"gsr"``), or the GSR and the 2F-85's palm housing (``"body"``,
+            with keypoints in the housing too). Training labels follow it.
     """
 
     grid: GridSpec = field(default_factory=GridSpec)
@@ -123,10 +128,21 @@ class ModelConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     ncd_frequencies: int = 8
     ncd_hidden: tuple[int, ...] = (360, 512, 512, 256)
+    ncd_region: str = "gsr"
+
+    def __post_init__(self) -> None:
+        if self.ncd_region not in COLLISION_REGIONS:
+            raise ConfigError(
+                f"model.ncd_region: must be one of {COLLISION_REGIONS}, got {self.ncd_region!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (lists for tuples)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """Plain data (lists for tuples). ``ncd_region`` is left out at its default, so the hash
+        of a paper-GSR config is the one it had before the option existed."""
+        data = json.loads(json.dumps(dataclasses.asdict(self)))
+        if data["ncd_region"] == "gsr":
+            del data["ncd_region"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
@@ -178,7 +194,7 @@ class NCDGraspNet(nn.Module):
         field_channels = cfg.fine_channels + cfg.coarse_channels
         self.heads = GraspHeads(cfg.detector, cfg.grid, field_channels)
         self.ncd = NeuralCollisionDetector(
-            cfg.grid, field_channels, cfg.ncd_frequencies, cfg.ncd_hidden
+            cfg.grid, field_channels, cfg.ncd_frequencies, cfg.ncd_hidden, cfg.ncd_region
         )
 
     def fields(self, points: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -357,6 +373,34 @@ def save_model(path: str | Path, model: NCDGraspNet, meta: dict[str, Any] | None
     tmp = path.with_name(path.name + ".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
+
+
+def init_from(model: NCDGraspNet, source: NCDGraspNet) -> None:
+    """Copy ``source``'s weights into ``model`` (a training stage's ``init``).
+
+    The configs must be equal, except that a paper-GSR ``source`` may start a ``"body"`` model:
+    the NCD decoder's first layer then gets zero weights for the housing keypoints' features
+    (appended after the GSR ones), so the new model starts out computing exactly ``source``'s
+    ``f`` and learns what the housing adds.
+
+    Raises:
+        NcdBenchError: the architectures differ otherwise.
+    """
+    want = dataclasses.replace(model.cfg, ncd_region=source.cfg.ncd_region)
+    widen = (source.cfg.ncd_region, model.cfg.ncd_region) == ("gsr", "body")
+    if want != source.cfg or not (widen or model.cfg == source.cfg):
+        raise NcdBenchError(
+            f"init weights have config {config_hash(source.cfg)}, but this stage trains "
+            f"{config_hash(model.cfg)}; only a paper-GSR NCD can start a body one"
+        )
+    state = source.state_dict()
+    if widen:
+        key = "ncd.mlp.0.weight"
+        old = state[key]
+        new = torch.zeros_like(model.state_dict()[key])
+        new[:, : old.shape[1]] = old
+        state = {**state, key: new}
+    model.load_state_dict(state)
 
 
 def load_model(

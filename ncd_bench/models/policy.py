@@ -24,10 +24,19 @@ from ncd_bench.models.network import InferenceConfig, NCDGraspNet, PlanResult, l
 from ncd_bench.perception import Observation
 from ncd_bench.policies import PlanContext
 
-__all__ = ["SHIPPED_WEIGHTS", "WEIGHTS_ENV", "LearnedPolicy", "default_weights"]
+__all__ = [
+    "SHIPPED_BODY_WEIGHTS",
+    "SHIPPED_WEIGHTS",
+    "WEIGHTS_ENV",
+    "LearnedPolicy",
+    "default_weights",
+]
 
 #: The weights shipped with the package (trained on the procedural set, ``make train``).
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "ncd_procedural.pt"
+#: The shipped weights whose NCD learned the ``"body"`` region (GSR and palm housing), for
+#: ``ncd-body`` (``tasks/train/ncd_body.yaml``).
+SHIPPED_BODY_WEIGHTS = SHIPPED_WEIGHTS.with_name("ncd_procedural_body.pt")
 #: Environment variable naming other weights.
 WEIGHTS_ENV = "NCD_BENCH_WEIGHTS"
 

@@ -38,12 +38,13 @@ from ncd_bench.config import ConfigError, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.models.evaluate import binary_metrics
-from ncd_bench.models.losses import LossConfig, scene_loss
+from ncd_bench.models.losses import LossConfig, ncd_labels, scene_loss
 from ncd_bench.models.mining import load_mined
 from ncd_bench.models.network import (
     ModelConfig,
     NCDGraspNet,
     config_hash,
+    init_from,
     load_model,
     save_model,
 )
@@ -93,10 +94,12 @@ class TrainConfig:
         threads: CPU threads of torch.
         max_minutes: Stop (with a checkpoint, resumable) after this much wall time (None: no
             limit).
-        init: Weights to start from (a ``model.pt`` of the same architecture, relative to the
-            config): a second training stage. None: fresh weights from ``seed``.
+        init: Weights to start from (a ``model.pt`` of the same architecture, or a paper-GSR
+            one for a ``"body"`` model: :func:`~ncd_bench.models.network.init_from`; relative
+            to the config): a later training stage. None: fresh weights from ``seed``.
         candidates: Folder of mined candidates of ``data`` (``ncd-bench mine``, relative to
-            the config), for ``loss.ncd_candidate_fraction``. None: none.
+            the config), for ``loss.ncd_candidate_fraction``; it also holds the housing labels
+            that a ``"body"`` model (``model.ncd_region``) trains on. None: none.
     """
 
     data: str
@@ -128,6 +131,11 @@ class TrainConfig:
             raise ConfigError(
                 "loss.ncd_candidate_fraction > 0 needs candidates: a folder of mined candidates "
                 "(ncd-bench mine)"
+            )
+        if self.model.ncd_region != "gsr" and self.candidates is None:
+            raise ConfigError(
+                f"model.ncd_region {self.model.ncd_region!r} needs candidates: a folder of "
+                "`ncd-bench mine`, which holds the housing labels"
             )
 
     def to_dict(self) -> dict[str, Any]:
@@ -226,7 +234,7 @@ def _validate(
                 continue
             g = torch.from_numpy(arrays[f"{prefix}_grasps"].astype(np.float32)).to(device)
             pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
-            pairs.append((arrays[f"{prefix}_collision"] == 0, pred_free))
+            pairs.append((ncd_labels(arrays, prefix, model.cfg.ncd_region) == 0, pred_free))
     model.train()
     res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
     for prefix, key in (("ncd", "val_ncd"), ("cand", "val_ncd_candidate")):
@@ -309,8 +317,8 @@ def train(
     model = NCDGraspNet(cfg.model).to(device)
     init_meta = None
     if cfg.init is not None:
-        init_model, init_meta = load_model(base / cfg.init, expected=cfg.model)
-        model.load_state_dict(init_model.state_dict())
+        init_model, init_meta = load_model(base / cfg.init)
+        init_from(model, init_model.to(device))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     total_steps = cfg.epochs * len(train_scenes)
     start_epoch, elapsed = 0, 0.0
