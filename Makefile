@@ -23,8 +23,9 @@ test-fast: $(STAMP)
 
 # The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported):
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
-# `ncd` is the paper's method, `grasp-only` its baseline; the `-housing` variants add a check of
-# the palm housing that the paper's collision region leaves out; `oracle` is the upper bound of
+# `ncd` is the paper's method, `grasp-only` its baseline; `ncd-body`'s NCD learned the palm
+# housing too, which the paper's collision region leaves out, and the `-housing` variants check
+# it on the observed cloud instead; `oracle` is the upper bound of
 # a perfect detector (ground-truth meshes), `random` the lower bound.
 BENCH_POLICIES ?= ncd ncd-body ncd-housing ncd-refine grasp-only grasp-only-housing antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
@@ -50,7 +51,7 @@ train: $(STAMP)
 	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data ../../$(TRAIN_DATA) \
 		--candidates ../../$(TRAIN_DATA)-mined --resume --install $(WEIGHTS)
-	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage3/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined3 --workers 2
+	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage3/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined3 --workers 2 --housing
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data ../../$(TRAIN_DATA) \
 		--candidates ../../$(TRAIN_DATA)-mined3 --resume --install $(BODY_WEIGHTS)
 

@@ -161,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--max-scenes", type=int, default=None)
     p.add_argument("--workers", type=int, default=1, help="processes (one thread each)")
+    p.add_argument(
+        "--housing",
+        action="store_true",
+        help="also label the palm housing of every pair (what an NCD of the body region needs)",
+    )
 
     p = sub.add_parser("eval-ncd", help="NCD vs the exact collision labels on held-out shards")
     p.add_argument(
@@ -284,13 +289,14 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             print(f"installed -> {args.install}")
         return 0
     if args.command == "mine":
-        from ncd_bench.models.mining import mine_candidates
+        from ncd_bench.models.mining import MiningConfig, mine_candidates
         from ncd_bench.models.policy import default_weights
 
         mined = mine_candidates(
             args.weights or default_weights(),
             args.data,
             args.out,
+            MiningConfig(housing=args.housing),
             max_scenes=args.max_scenes,
             workers=args.workers,
         )

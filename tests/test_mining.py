@@ -26,7 +26,7 @@ from ncd_bench.models.policy import SHIPPED_WEIGHTS
 from ncd_bench.models.train import TrainConfig, load_train_config, train
 
 NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
-MINING = MiningConfig(draws=1, views_per_seed=1, bins_per_view=2)
+MINING = MiningConfig(draws=1, views_per_seed=1, bins_per_view=2, housing=True)
 
 
 @pytest.fixture(scope="module")
@@ -144,11 +144,15 @@ def test_mining_in_worker_processes_gives_the_same_candidates(
 ) -> None:
     # Workers run one torch thread each: the network's float32 sums round differently than
     # with two threads, so candidates agree to round-off and labels all but at a face.
-    mine_candidates(weights, dataset, tmp_path, MINING, workers=2, progress=False)
+    # Without housing labels (the third stage's mining): no *_housing arrays.
+    mine_candidates(
+        weights, dataset, tmp_path, replace(MINING, housing=False), workers=2, progress=False
+    )
     for name in ("scene_00000", "scene_00001"):
         with np.load(mined / f"{name}.npz") as a, np.load(tmp_path / f"{name}.npz") as b:
             assert np.allclose(a["grasps"], b["grasps"], atol=1e-5), name
             assert (a["collision"] == b["collision"]).mean() >= 0.99, name
+            assert "housing" in a.files and "housing" not in b.files
 
 
 def test_mining_labels_the_housing_of_candidates_and_of_the_shard_pairs(

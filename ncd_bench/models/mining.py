@@ -11,10 +11,10 @@ NCD pairs from them (``loss.ncd_candidate_fraction``, ``TrainConfig.candidates``
 hard examples, as in hard-negative mining.
 
 Output folder: ``scene_XXXXX.npz`` per shard (``grasps`` ``(M, 9)`` float32, ``collision``
-``(M,)`` uint8, ``housing`` ``(M,)`` uint8: a point of the complete geometry in the palm
-housing, :func:`~ncd_bench.collision.housing_region`; and the housing flags of the shard's own
-NCD pairs and label grasps, ``ncd_housing`` and ``label_housing``, which an NCD trained on the
-``"body"`` region needs) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
+``(M,)`` uint8; with ``MiningConfig.housing`` also ``housing`` ``(M,)`` uint8, a point of the
+complete geometry in the palm housing, :func:`~ncd_bench.collision.housing_region`, and the
+housing flags of the shard's own NCD pairs and label grasps, ``ncd_housing`` and
+``label_housing``, which an NCD trained on the ``"body"`` region needs) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
 inference settings; a rerun resumes, and refuses a folder mined from other data or weights.
 """
 
@@ -56,11 +56,15 @@ class MiningConfig:
         views_per_seed: Best views kept per seed (inference keeps 1).
         bins_per_view: Best (angle, depth) bins kept per view (inference keeps 4): the
             runners-up are the near-misses of the detector's own making.
+        housing: Also label the palm housing (``*_housing``, module docstring) of the
+            candidates and of the shard's NCD pairs and label grasps, for a ``"body"`` NCD
+            (about 2.5x the mining time).
     """
 
     draws: int = 2
     views_per_seed: int = 2
     bins_per_view: int = 6
+    housing: bool = False
 
     def __post_init__(self) -> None:
         for name in ("draws", "views_per_seed", "bins_per_view"):
@@ -101,12 +105,12 @@ def mine_candidates(
     load_model(weights)  # fails early and clearly on missing or mismatched weights
     recipe = {
         "data_fingerprint": data_manifest["fingerprint"],
-        "housing_labels": True,
         "weights_sha256": file_sha256(weights),
         "config": {
             "draws": cfg.draws,
             "views_per_seed": cfg.views_per_seed,
             "bins_per_view": cfg.bins_per_view,
+            "housing": cfg.housing,
         },
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -146,8 +150,9 @@ def mine_candidates(
             scenes[name] = {
                 "candidates": len(arrays["grasps"]),
                 "colliding": int(arrays["collision"].sum()),
-                "housing": int(arrays["housing"].sum()),
             }
+            if "housing" in arrays:
+                scenes[name]["housing"] = int(arrays["housing"].sum())
             _write_manifest(mined_path, {**recipe, "scenes": scenes})
     finally:
         if pool is not None:
@@ -182,13 +187,12 @@ def _mine_shard(
         return (housing_collisions(cloud, a.astype(np.float64)) > 0).astype(np.uint8)
 
     batch = GraspBatch.from_array(g.astype(np.float64))
-    return Path(shard["file"]).stem, {
-        "grasps": g,
-        "collision": grasp_collides(cloud, batch).astype(np.uint8),
-        "housing": housing(g),
-        "ncd_housing": housing(arrays["ncd_grasps"]),
-        "label_housing": housing(arrays["label_grasps"]),
-    }
+    out = {"grasps": g, "collision": grasp_collides(cloud, batch).astype(np.uint8)}
+    if cfg.housing:
+        out["housing"] = housing(g)
+        out["ncd_housing"] = housing(arrays["ncd_grasps"])
+        out["label_housing"] = housing(arrays["label_grasps"])
+    return Path(shard["file"]).stem, out
 
 
 def _one_thread() -> None:
