@@ -683,3 +683,55 @@ def test_init_from_widens_a_gsr_ncd_into_a_body_one_with_the_same_output() -> No
         init_from(source, body)  # a body NCD cannot start a GSR one
     with pytest.raises(ConfigError, match="ncd_region"):
         ModelConfig(ncd_region="arm")
+
+
+@pytest.mark.skipif(
+    not (
+        SHIPPED_WEIGHTS.is_file() and SHIPPED_WEIGHTS.with_name("ncd_procedural_body.pt").is_file()
+    ),
+    reason="no shipped weights (make train)",
+)
+def test_body_ncd_flags_a_neighbour_in_the_palm_housing_that_the_gsr_misses() -> None:
+    """A 6 cm box grasped from above, a tall neighbour 2.5 cm beside the finger plane: outside
+    the paper's 2 cm GSR, inside the 7.5 cm tall housing. The body NCD calls the grasp
+    colliding, the paper-GSR NCD free; with the neighbour 7 cm away both call it free."""
+    import trimesh
+
+    from ncd_bench.collision import region_collides
+    from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS
+
+    body, _ = load_model(SHIPPED_BODY_WEIGHTS)
+    gsr, _ = load_model(SHIPPED_WEIGHTS)
+    assert body.cfg.ncd_region == "body" and gsr.cfg.ncd_region == "gsr"
+    assert SHIPPED_WEIGHTS.stat().st_size + SHIPPED_BODY_WEIGHTS.stat().st_size <= 20 * 2**20
+    grasp = GraspBatch.from_array([[0.0, 0.0, 0.045, 0.0, 0.0, -1.0, 0.0, 0.08, 0.02]])
+    normal_axis = grasp.rotations()[0][:, 2]  # the grasp's z: off the finger plane
+
+    def f_of(model: NCDGraspNet, cloud: np.ndarray, normals: np.ndarray) -> float:
+        with torch.no_grad():
+            fields = model.fields(torch.from_numpy(cloud), torch.from_numpy(normals))
+            return float(
+                torch.sigmoid(model.ncd(fields, torch.from_numpy(grasp.to_array()).float()))[0]
+            )
+
+    for gap, inside in ((0.025, True), (0.07, False)):
+        target = trimesh.creation.box((0.06, 0.06, 0.06))
+        target.apply_translation((0.0, 0.0, 0.03))
+        neighbour = trimesh.creation.box((0.04, 0.04, 0.13))
+        centre = normal_axis * (gap + 0.02)
+        neighbour.apply_translation((centre[0], centre[1], 0.065))
+        parts = [trimesh.sample.sample_surface_even(m, 6000, seed=0) for m in (target, neighbour)]
+        meshes = (target, neighbour)
+        pts = np.concatenate([p for p, _ in parts])
+        nrm = np.concatenate([m.face_normals[i] for m, (_, i) in zip(meshes, parts, strict=True)])
+        keep = pts[:, 2] > 1e-4  # the camera does not see the bottom faces
+        table = np.stack(np.meshgrid(*[np.linspace(-0.2, 0.2, 60)] * 2), -1).reshape(-1, 2)
+        table = np.column_stack([table, np.zeros(len(table))])
+        cloud = np.concatenate([pts[keep], table]).astype(np.float32)
+        normals = np.concatenate([nrm[keep], np.tile([0.0, 0.0, 1.0], (len(table), 1))])
+        normals = normals.astype(np.float32)
+        exact = cloud.astype(np.float64)
+        assert not grasp_collides(exact, grasp)[0]
+        assert region_collides(exact, grasp, "body")[0] == inside
+        assert (f_of(body, cloud, normals) < 0.5) == inside, gap
+        assert f_of(gsr, cloud, normals) > 0.5, gap
