@@ -645,21 +645,25 @@ def test_ball_patches_is_conservative(n_points: int, n_balls: int) -> None:
         assert (dist[i][got] <= reach[i][got] + 1e-3).all()  # and not much more
 
 
+def random_grasps(rng: np.random.Generator, m: int, spread: float) -> GraspBatch:
+    """M grasps with centres in a cube of half-size ``spread``, any approach and angle."""
+    rows = np.column_stack(
+        [
+            rng.uniform(-spread, spread, (m, 3)),
+            rng.normal(size=(m, 3)),
+            rng.uniform(-np.pi, np.pi, m),
+            rng.uniform(0.0, 0.085, m),
+            rng.uniform(0.01, 0.04, m),
+        ]
+    )
+    return GraspBatch.from_array(rows)
+
+
 def test_housing_counts_points_of_the_palm_box_only() -> None:
     from ncd_bench.collision import housing_collisions
     from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
 
-    rng = np.random.default_rng(5)
-    rows = np.column_stack(
-        [
-            rng.uniform(-0.2, 0.2, (6, 3)),
-            rng.normal(size=(6, 3)),
-            rng.uniform(-np.pi, np.pi, 6),
-            rng.uniform(0.0, 0.085, 6),
-            rng.uniform(0.01, 0.04, 6),
-        ]
-    )
-    grasps = GraspBatch.from_array(rows)
+    grasps = random_grasps(np.random.default_rng(5), 6, 0.2)
     r = grasps.rotations()
     face = grasps.depths - ROBOTIQ_2F85.finger_length
     # In each grasp's frame: the 8 corners of the housing box, 0.1 mm inside; then the front
@@ -686,16 +690,7 @@ def test_housing_region_is_the_palm_box_and_grows_by_the_margin() -> None:
     from ncd_bench.gripper import HOUSING_LENGTH, PALM_HALF_Y, PALM_HALF_Z
 
     rng = np.random.default_rng(11)
-    rows = np.column_stack(
-        [
-            rng.uniform(-0.05, 0.05, (40, 3)),
-            rng.normal(size=(40, 3)),
-            rng.uniform(-np.pi, np.pi, 40),
-            rng.uniform(0.0, 0.085, 40),
-            rng.uniform(0.01, 0.04, 40),
-        ]
-    )
-    grasps = GraspBatch.from_array(rows)
+    grasps = random_grasps(rng, 40, 0.05)
     points = rng.uniform(-0.25, 0.25, (300, 3))
     r, face = grasps.rotations(), grasps.depths - ROBOTIQ_2F85.finger_length
     local = (

@@ -106,25 +106,28 @@ def test_ncd_pairs_mix_mined_candidates_balanced(dataset: Path, mined: Path) -> 
         TrainConfig(data="d", out="o", loss=LossConfig(ncd_candidate_fraction=0.5))
 
 
+def _train_tiny_stage(tmp_path: Path, dataset: Path, mined: Path, **extra: object) -> Path:
+    """One epoch of a stage on mined candidates with small samples; returns its run folder."""
+    cfg_path = tmp_path / "stage.yaml"
+    loss = {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16}
+    cfg = {
+        "data": str(dataset),
+        "out": "run",
+        "candidates": str(mined),
+        "epochs": 1,
+        "val_scenes": 1,
+        "loss": {**loss, "ncd_candidate_fraction": 0.5},
+        **extra,
+    }
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    train(*load_train_config(cfg_path), progress=False)
+    return tmp_path / "run"
+
+
 def test_a_stage_trains_on_mined_candidates_and_validates_on_them(
     dataset: Path, mined: Path, tmp_path: Path
 ) -> None:
-    cfg_path = tmp_path / "stage.yaml"
-    loss = {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16}
-    cfg_path.write_text(
-        yaml.safe_dump(
-            {
-                "data": str(dataset),
-                "out": "run",
-                "candidates": str(mined),
-                "epochs": 1,
-                "val_scenes": 1,
-                "loss": {**loss, "ncd_candidate_fraction": 0.5},
-            }
-        )
-    )
-    cfg, base = load_train_config(cfg_path)
-    train(cfg, base, progress=False)
+    _train_tiny_stage(tmp_path, dataset, mined)
     with (tmp_path / "run" / "metrics.csv").open() as fh:
         row = list(csv.DictReader(fh))[-1]
     assert 0.0 <= float(row["val_ncd_candidate_balanced_accuracy"]) <= 1.0
@@ -180,25 +183,10 @@ def test_mining_labels_the_housing_of_candidates_and_of_the_shard_pairs(
 def test_a_body_stage_starts_from_a_gsr_model_and_trains_on_housing_labels(
     dataset: Path, mined: Path, weights: Path, tmp_path: Path
 ) -> None:
-    cfg_path = tmp_path / "body.yaml"
-    loss = {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16}
-    cfg_path.write_text(
-        yaml.safe_dump(
-            {
-                "data": str(dataset),
-                "out": "run",
-                "init": str(weights),
-                "candidates": str(mined),
-                "epochs": 1,
-                "val_scenes": 1,
-                "model": {"ncd_region": "body"},
-                "loss": {**loss, "ncd_candidate_fraction": 0.5},
-            }
-        )
+    run = _train_tiny_stage(
+        tmp_path, dataset, mined, init=str(weights), model={"ncd_region": "body"}
     )
-    cfg, base = load_train_config(cfg_path)
-    train(cfg, base, progress=False)
-    model, _ = load_model(tmp_path / "run" / "model.pt")
+    model, _ = load_model(run / "model.pt")
     assert model.cfg.ncd_region == "body"
     entry = evaluate_ncd(model, {"seen": dataset}, max_scenes=1, progress=False)["seen"]
     assert entry["region"] == "body" and entry["candidates"]["ncd"]["n"] > 0
