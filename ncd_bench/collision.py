@@ -69,10 +69,10 @@ __all__ = [
     "grasp_collisions_torch",
     "grown_gsr",
     "gsr_counts",
+    "gsr_counts_torch",
     "housing_collisions",
     "housing_region",
     "region_collides",
-    "gsr_counts_torch",
 ]
 
 #: Default of :func:`empty_grasps`: fewer points than this between the fingers is "empty".

@@ -176,7 +176,7 @@ def test_mining_labels_the_housing_of_candidates_and_of_the_shard_pairs(
     union = ncd_labels({**shard, **got}, "cand", "body")
     assert np.array_equal(union, got["cand_collision"] | got["cand_housing"])
     assert union.sum() >= got["cand_collision"].sum()
-    with pytest.raises(ConfigError, match="ncd_housing"):
+    with pytest.raises(ConfigError, match="ncd_housing.*--housing"):
         ncd_labels(shard, "ncd", "body")
 
 

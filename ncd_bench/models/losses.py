@@ -107,7 +107,7 @@ def ncd_labels(arrays: dict[str, np.ndarray], prefix: str, region: str) -> np.nd
     """NCD's targets for the grasps ``{prefix}_grasps``: uint8, 1 = collides in ``region``.
 
     ``"gsr"``: the exact C(P, G) > 0 (``{prefix}_collision``); ``"body"``: that or a point in
-    the palm housing (``{prefix}_housing``, labelled by ``ncd-bench mine``).
+    the palm housing (``{prefix}_housing``, labelled by ``ncd-bench mine --housing``).
 
     Raises:
         ConfigError: ``"body"`` without housing labels.
@@ -118,8 +118,8 @@ def ncd_labels(arrays: dict[str, np.ndarray], prefix: str, region: str) -> np.nd
     if f"{prefix}_housing" not in arrays:
         raise ConfigError(
             f"an NCD of region {region!r} needs {prefix}_housing labels: mine the training data "
-            "with `ncd-bench mine` (it labels the housing of every NCD pair) and pass the folder "
-            "as candidates"
+            "with `ncd-bench mine --housing` (it labels the housing of every NCD pair) and pass "
+            "the folder as candidates"
         )
     return collision | arrays[f"{prefix}_housing"]
 

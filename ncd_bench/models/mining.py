@@ -10,12 +10,14 @@ training shard's observed cloud and labels each candidate it proposes (before NM
 NCD pairs from them (``loss.ncd_candidate_fraction``, ``TrainConfig.candidates``): on-policy
 hard examples, as in hard-negative mining.
 
-Output folder: ``scene_XXXXX.npz`` per shard (``grasps`` ``(M, 9)`` float32, ``collision``
-``(M,)`` uint8; with ``MiningConfig.housing`` also ``housing`` ``(M,)`` uint8, a point of the
-complete geometry in the palm housing, :func:`~ncd_bench.collision.housing_region`, and the
-housing flags of the shard's own NCD pairs and label grasps, ``ncd_housing`` and
-``label_housing``, which an NCD trained on the ``"body"`` region needs) and ``mined.json`` naming the data fingerprint, the weights (sha256) and the
-inference settings; a rerun resumes, and refuses a folder mined from other data or weights.
+Output folder: ``scene_XXXXX.npz`` per shard and ``mined.json`` naming the data fingerprint,
+the weights (sha256) and the settings; a rerun resumes, and refuses a folder mined from other
+data, weights or settings. A shard's file holds ``grasps`` ``(M, 9)`` float32 and ``collision``
+``(M,)`` uint8; with ``MiningConfig.housing`` (``--housing``) also ``housing`` ``(M,)`` uint8, a
+point of the complete geometry in the palm housing
+(:func:`~ncd_bench.collision.housing_region`), and the housing flags of the shard's own NCD
+pairs and label grasps, ``ncd_housing`` and ``label_housing``: what an NCD trained on the
+``"body"`` region needs.
 """
 
 from __future__ import annotations
