@@ -4,7 +4,7 @@
 # region: its 2 cm GSR slab ends 1 cm beside the finger plane, while most physical collisions of
 # `ncd` in the benchmark were the 7.5 cm tall housing touching a neighbour (bench/
 # collision_sources.py). make train runs it after tasks/train/ncd_stage3.yaml and a second
-# `ncd-bench mine` with the stage-3 weights (which also labels the housing of every NCD pair).
+# `ncd-bench mine --housing` with the stage-3 weights (which labels the housing of every NCD pair).
 # It starts from stage 3, the new keypoints' decoder weights at zero (network.init_from), and
 # keeps stage 3's mix: half mined candidates, a quarter label grasps, a quarter shard pairs.
 # Paths are relative to this file; every key is a field of ncd_bench.models.train.TrainConfig.
