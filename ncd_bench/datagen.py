@@ -131,7 +131,13 @@ from ncd_bench.labels import (
     line_mesh_hits,
 )
 from ncd_bench.perception import Camera
-from ncd_bench.scene import Scene, SceneGenerationError, generate_scene, load_task_assets
+from ncd_bench.scene import (
+    Scene,
+    SceneGenerationError,
+    generate_scene,
+    load_task_assets,
+    resolve_object_set,
+)
 
 __all__ = [
     "FORMAT_VERSION",
@@ -364,7 +370,15 @@ def split_task(task: TaskConfig, split: str) -> TaskConfig:
 
 
 def training_task(task: TaskConfig, cfg: DatagenConfig) -> TaskConfig:
-    """The task as the training data sees it: the depth noise on when ``cfg.camera_noise``."""
+    """The task as the training data sees it: the depth noise on when ``cfg.camera_noise``,
+    and the object set pinned (``auto`` resolved, :func:`~ncd_bench.scene.resolve_object_set`).
+
+    Pinning the set keeps a dataset's manifest, fingerprint and rebuilt scenes the same after
+    a YCB import: ``auto`` would otherwise switch sets under an existing folder.
+    """
+    object_set = resolve_object_set(task)
+    if object_set != task.objects.set:
+        task = task.replace(objects=dataclasses.replace(task.objects, set=object_set))
     if not cfg.camera_noise or task.camera.noise:
         return task
     return task.replace(camera=dataclasses.replace(task.camera, noise=True))
@@ -1108,12 +1122,20 @@ def _rebuild_shard_scene(folder: Path, index: int) -> tuple[Scene, DatagenConfig
     task, cfg, shards = _shard_recipe(folder)
     if index not in shards:
         raise NcdBenchError(f"{folder}: no shard {index}; shards: {sorted(shards)[:10]}...")
+    stored_set = task.objects.set
     task = training_task(task, cfg)
     scene = generate_scene(task, int(shards[index]["seed"]), training_pool(task))
     names = [o.name for o in scene.objects]
     if sorted(names) != sorted(shards[index]["objects"]):
+        hint = ""
+        if stored_set == "auto":  # folders written before training_task pinned the set
+            hint = (
+                f"; its manifest's objects.set is 'auto', which now means "
+                f"'{task.objects.set}': regenerate the folder"
+            )
         raise NcdBenchError(
-            f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene {names}"
+            f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene "
+            f"{names}{hint}"
         )
     return scene, cfg
 

@@ -3,11 +3,12 @@
 # including the objects that do not fit the 2F-85 (the benchmark task leaves those out; see
 # bench/object_fit.py). Learning their geometry costs nothing and NCD sees more shapes.
 # ncd-bench datagen uses the non-novel objects only (seeds protocol.seed + 10000 + i); the test
-# splits use seeds apart from those. objects.set "auto" uses the YCB set when it has been imported.
+# splits use seeds apart from those. The set is the procedural one, named, not "auto": the
+# shipped weights are trained on it, and an imported YCB set must not change these scenes.
 name: train_scenes
 description: "Training piles: UR10 + 2F-85, 5 objects of the whole set, 4 fused wrist views"
 objects:
-  set: auto
+  set: procedural
   count: 5
   # Held out of the learned policies' training data (ncd-bench datagen skips them); results are
   # reported per split. Names of the procedural set: with YCB imported, every YCB object is

@@ -36,7 +36,7 @@ from ncd_bench.datagen import (
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.labels import SceneGeometry, label_scene
-from ncd_bench.scene import generate_scene
+from ncd_bench.scene import generate_scene, resolve_object_set
 
 #: Procedural objects that need no convex decomposition (cheap on a cold asset cache).
 NAMES = ("ball_tennis", "box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
@@ -311,3 +311,14 @@ def test_surface_grasps_skip_points_without_a_normal() -> None:
     assert np.isfinite(g).all()
     with pytest.raises(ValueError, match="normal"):
         sample_surface_grasps(pts, np.zeros_like(nrm), np.ones(50, bool), 5, CFG, rng)
+
+
+def test_datagen_pins_the_object_set(dataset: Path, task: TaskConfig) -> None:
+    # "auto" resolved once, at generation: a later YCB import must not change what the
+    # folder's manifest (and the scenes rebuilt from it) mean.
+    manifest = json.loads((dataset / MANIFEST_NAME).read_text())
+    assert manifest["task"]["objects"]["set"] == resolve_object_set(task) != "auto"
+    auto = task.replace(objects=replace(task.objects, set="auto"))
+    assert training_task(auto, CFG).objects.set == resolve_object_set(auto) != "auto"
+    # the shipped weights' training task names its set
+    assert load_task("train_scenes").objects.set == "procedural"
