@@ -589,30 +589,35 @@ class GraspBatch:
         m = len(self)
         if m == 0:
             return order.astype(np.int64)
+        # Work in score order (rank r is grasp order[r]): a grasp can only be suppressed by a
+        # better-ranked one, so each close pair counts from its lower rank only.
+        centers = self.centers[order]
+        r = self.rotations()[order]
         # Candidate pairs come from a KD-tree on the centres, so the cost is O(M log M + pairs)
-        # instead of O(M^2); the rotation test is then vectorized over those pairs.
-        pairs = cKDTree(self.centers).query_pairs(translation_thresh, output_type="ndarray")
-        pairs = pairs[
-            np.linalg.norm(self.centers[pairs[:, 0]] - self.centers[pairs[:, 1]], axis=1)
-            < translation_thresh
-        ]  # query_pairs uses <=
-        r = self.rotations()
-        close = pairs[
-            _rotations_close(r[pairs[:, 0]], r[pairs[:, 1]], rotation_thresh_deg, symmetric)
-        ]
-        # Symmetric CSR adjacency, then one greedy sweep in score order.
-        src = np.concatenate([close[:, 0], close[:, 1]])
-        dst = np.concatenate([close[:, 1], close[:, 0]])
+        # instead of O(M^2). query_pairs gives i < j and uses <=: the strict test is lazy too.
+        pairs = cKDTree(centers).query_pairs(translation_thresh, output_type="ndarray")
+        # CSR by the better rank (a stable radix sort where ranks fit 16 bits).
+        src = pairs[:, 0].astype(np.int16 if m < 2**15 else np.int64)
         by_src = np.argsort(src, kind="stable")
-        dst = dst[by_src]
-        starts = np.searchsorted(src[by_src], np.arange(m + 1))
+        dst = pairs[by_src, 1]
+        starts = np.searchsorted(src[by_src], np.arange(m + 1)).tolist()
+        # The exact tests run lazily, for the neighbours of kept grasps only: most pairs of a
+        # detector's clustered candidates join two grasps that are both suppressed.
         suppressed = np.zeros(m, dtype=bool)
         keep = []
-        for i in order.tolist():
-            if not suppressed[i]:
-                keep.append(i)
-                suppressed[dst[starts[i] : starts[i + 1]]] = True
-        return np.asarray(keep, dtype=np.int64)
+        for i in range(m):
+            if suppressed[i]:
+                continue
+            keep.append(i)
+            nb = dst[starts[i] : starts[i + 1]]
+            nb = nb[~suppressed[nb]]
+            nb = nb[np.linalg.norm(centers[nb] - centers[i], axis=1) < translation_thresh]
+            if len(nb):
+                close = _rotations_close(
+                    r[np.full(len(nb), i)], r[nb], rotation_thresh_deg, symmetric
+                )
+                suppressed[nb[close]] = True
+        return order[np.asarray(keep, dtype=np.int64)].astype(np.int64)
 
     def nms(
         self,

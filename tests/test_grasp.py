@@ -364,6 +364,39 @@ def test_nms_many_duplicates_is_vectorized_and_consistent() -> None:
     assert kept.scores[0] == g.scores.max()
 
 
+def _greedy_nms(g: GraspBatch, translation: float, rotation_deg: float) -> list[int]:
+    """Textbook greedy NMS, every pair tested (the reference of ``nms_indices``)."""
+    r = g.rotations()
+    flip = np.diag([1.0, -1.0, -1.0])  # 180 deg about the approach: the same 2F-85 grasp
+
+    def angle_deg(i: int, j: int) -> float:
+        turns = [r[i].T @ r[j], r[i].T @ r[j] @ flip]
+        return min(np.rad2deg(Rotation.from_matrix(t).magnitude()) for t in turns)
+
+    kept: list[int] = []
+    for j in np.argsort(-g.scores, kind="stable"):
+        close = [
+            np.linalg.norm(g.centers[i] - g.centers[j]) < translation
+            and angle_deg(i, j) < rotation_deg
+            for i in kept
+        ]
+        if not any(close):
+            kept.append(int(j))
+    return kept
+
+
+@pytest.mark.parametrize("spread", [0.01, 0.1])
+def test_nms_matches_textbook_greedy(spread: float) -> None:
+    # Clustered candidates (a detector's: several bins per seed) and spread-out ones.
+    rng = np.random.default_rng(4)
+    a = random_grasps(40, seed=6).repeat(8, axis=0)
+    a[:, :3] = a[:, :3] * spread / 0.1 + rng.normal(0, 0.01, (320, 3))
+    g = GraspBatch.from_array(a, scores=rng.uniform(size=320))
+    kept = g.nms_indices()
+    assert 1 < len(kept) < len(g)  # some suppressed, some kept
+    np.testing.assert_array_equal(kept, _greedy_nms(g, 0.03, 30.0))
+
+
 # --- I/O -------------------------------------------------------------------------------------
 
 

@@ -334,6 +334,38 @@ def test_cylinder_grouping_spans_the_stroke() -> None:
     assert float(nearest.max()) < 0.5 * r
 
 
+@pytest.mark.parametrize("n_points", [6000, 150])
+def test_cylinder_picks_match_a_test_of_every_point(n_points: int) -> None:
+    # The grouped query tests each seed group's nearby points only; the reference tests every
+    # point of the cloud in the seed's frame and keeps the k inside ones of smallest key. 150
+    # points: too few near a group, the query falls back to every point.
+    torch.manual_seed(3)
+    heads = GraspHeads(DetectorConfig(), GridSpec(), 8)
+    cfg = heads.cfg
+    points = torch.rand(n_points, 3) * torch.tensor([0.4, 0.4, 0.1]) - torch.tensor([0.2, 0.2, 0])
+    seeds = points[torch.randperm(n_points)[:100]]
+    approach = torch.nn.functional.normalize(torch.randn(100, 3) - torch.tensor([0, 0, 2.0]), dim=1)
+    rot = rotations_torch(approach, torch.zeros(100))
+    k = min(cfg.cylinder_samples, n_points)
+    got = heads._uniform_picks(points, seeds, rot[:, :, 0], k)
+    keys = torch.rand(n_points, generator=torch.Generator().manual_seed(0))
+    above, below = cfg.cylinder_height
+    checked = 0
+    for i in range(len(seeds)):
+        local = (points - seeds[i]) @ rot[i]  # x along the approach
+        inside = (
+            (local[:, 0] >= -above)
+            & (local[:, 0] <= below)
+            & (local[:, 1:].norm(dim=1) <= cfg.cylinder_radius)
+        )
+        # away from the boundary by round-off only: the two tests may split a point on it
+        idx = torch.nonzero(inside).squeeze(1)
+        want = idx[torch.argsort(keys[idx])][:k]
+        assert torch.equal(got[i, : len(want)], want)
+        checked += len(want)
+    assert checked > 0
+
+
 def test_angle_frames_turn_the_scores_with_the_object() -> None:
     # A bar along world x, seen from straight above: turning the bar by one angle step about
     # the approach shifts the per-angle outputs by one angle (weights shared across angles).

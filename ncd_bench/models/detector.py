@@ -39,6 +39,8 @@ __all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]
 CYLINDER_SAMPLING = ("uniform", "nearest")
 #: Seeds per chunk of the per-angle PointNet (cache-sized activations).
 _SEEDS_PER_CHUNK = 8
+#: Seeds per group of the cylinder query (each group tests the points near it only).
+_SEEDS_PER_GROUP = 64
 #: Seed of the fixed per-point keys that pick a cylinder's uniform subset (deterministic).
 _GROUPING_SEED = 0
 
@@ -266,26 +268,7 @@ class GraspHeads(nn.Module):
         k = min(cfg.cylinder_samples, points.shape[0])
         with torch.no_grad():
             if cfg.cylinder_sampling == "uniform":
-                # Every point gets one fixed pseudo-random key; each cylinder keeps the k inside
-                # points with the smallest keys: a uniform subset, the same on every call.
-                # Height along the approach and squared distance from the axis of every
-                # (seed, point) pair from two matrix products: no (S, N, 3) offsets.
-                v = rot[:, :, 0]  # (S, 3) approach
-                along = v @ points.T - (v * seeds).sum(1, keepdim=True)  # (S, N)
-                dist2 = (
-                    (seeds * seeds).sum(1, keepdim=True)
-                    + (points * points).sum(1)[None, :]
-                    - 2.0 * seeds @ points.T
-                )
-                inside_all = (
-                    (along >= -above)
-                    & (along <= below)
-                    & (dist2 - along * along <= cfg.cylinder_radius**2)
-                )
-                gen = torch.Generator().manual_seed(_GROUPING_SEED)
-                keys = torch.rand(points.shape[0], generator=gen, dtype=points.dtype)
-                rank = torch.where(inside_all, keys[None, :], torch.full_like(along, 2.0))
-                near = torch.topk(rank, k, dim=1, largest=False).indices
+                near = self._uniform_picks(points, seeds, rot[:, :, 0], k)
             else:
                 near = torch.topk(torch.cdist(seeds, points), k, dim=1, largest=False).indices
         rel = points[near] - seeds[:, None, :]  # (S, k, 3)
@@ -294,6 +277,45 @@ class GraspHeads(nn.Module):
         # fewer than k points inside: the picks past them lie outside and are masked
         inside = _in_cylinder(local, cfg.cylinder_radius, above, below)
         return local / cfg.cylinder_radius, n_local, inside
+
+    def _uniform_picks(
+        self, points: torch.Tensor, seeds: torch.Tensor, approach: torch.Tensor, k: int
+    ) -> torch.Tensor:
+        """``(S, k)`` indices: each cylinder's ``k`` inside points of smallest fixed key.
+
+        Every point gets one fixed pseudo-random key; each cylinder keeps the k inside points
+        with the smallest keys: a uniform subset, the same on every call. Seeds go in compact
+        groups (:func:`_seed_groups`) and a group tests only the points in its bounding box
+        grown by the cylinder's reach, about a fifth of the cloud: the same picks as testing
+        every point, at half the cost.
+        """
+        cfg = self.cfg
+        above, below = cfg.cylinder_height
+        # any inside point lies within this of its seed (+ a margin for round-off)
+        reach = math.hypot(cfg.cylinder_radius, max(above, below)) * (1.0 + 1e-3)
+        gen = torch.Generator().manual_seed(_GROUPING_SEED)
+        keys = torch.rand(points.shape[0], generator=gen, dtype=points.dtype)
+        norms2 = (points * points).sum(1)
+        near = torch.empty((len(seeds), k), dtype=torch.long)
+        for group in _seed_groups(seeds, _SEEDS_PER_GROUP):
+            s, v = seeds[group], approach[group]
+            lo, hi = s.min(0).values - reach, s.max(0).values + reach
+            cand = torch.nonzero(((points >= lo) & (points <= hi)).all(1)).squeeze(1)
+            if len(cand) < k:  # a sparse cloud: too few points to pick from; test them all
+                cand = torch.arange(points.shape[0])
+            pts = points[cand]
+            # Height along the approach and squared distance from the axis of every (seed,
+            # point) pair from two matrix products: no (S, N, 3) offsets.
+            along = v @ pts.T - (v * s).sum(1, keepdim=True)  # (g, n)
+            dist2 = (s * s).sum(1, keepdim=True) + norms2[cand][None, :] - 2.0 * s @ pts.T
+            inside = (
+                (along >= -above)
+                & (along <= below)
+                & (dist2 - along * along <= cfg.cylinder_radius**2)
+            )
+            rank = torch.where(inside, keys[cand][None, :], torch.full_like(along, 2.0))
+            near[group] = cand[torch.topk(rank, k, dim=1, largest=False).indices]
+        return near
 
     def grasps(
         self,
@@ -310,6 +332,22 @@ class GraspHeads(nn.Module):
         phi = self.angles.to(x.dtype)[None, :, None].expand(s, a, d)
         depth = self.depths.to(x.dtype)[None, None, :].expand(s, a, d)
         return torch.cat([x, v, phi[..., None], widths[..., None], depth[..., None]], dim=-1)
+
+
+def _seed_groups(seeds: torch.Tensor, size: int) -> list[torch.Tensor]:
+    """Indices of ``(S, 3)`` seeds in spatially compact groups of at most ``size`` (median
+    splits along the widest axis, as a k-d tree builds its leaves)."""
+    groups, todo = [], [torch.arange(len(seeds))]
+    while todo:
+        idx = todo.pop()
+        if len(idx) <= size:
+            groups.append(idx)
+            continue
+        p = seeds[idx]
+        axis = int(torch.argmax(p.max(0).values - p.min(0).values))
+        order = idx[torch.argsort(p[:, axis], stable=True)]
+        todo += [order[len(idx) // 2 :], order[: len(idx) // 2]]
+    return groups
 
 
 def _in_cylinder(local: torch.Tensor, radius: float, above: float, below: float) -> torch.Tensor:
