@@ -17,7 +17,12 @@ Output in ``DIR``:
 * ``scenes_done.jsonl``: one line per finished (policy, scene); ``--resume`` keeps the attempts of
   finished scenes, drops those of a scene cut off mid-way and re-runs it (runs are deterministic,
   so nothing is lost or duplicated);
-* ``report.json``, ``report.md`` and PNG plots, written at the end.
+* ``run.json``: what the results depend on: the task (with its object set resolved) and each
+  policy's identity (:func:`~ncd_bench.policies.policy_identity`; a learned policy's weights
+  hash). ``--resume`` refuses a folder whose task or policies differ, naming what differs, so
+  results of other weights or settings never mix; new policies join the folder;
+* ``report.json``, ``report.md`` and PNG plots, written at the end, over every policy of the
+  folder.
 
 Scenes run in parallel in local worker processes, or on a Ray cluster: each scene is an
 independent, seeded job, so the results are the same however they are scheduled.
@@ -47,7 +52,7 @@ from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.labels import SceneGeometry
 from ncd_bench.perception import Camera
-from ncd_bench.policies import PlanContext, make_policy
+from ncd_bench.policies import PlanContext, make_policy, policy_identity
 from ncd_bench.robot import HOME_Q
 from ncd_bench.scene import OFF_TABLE_Z, Scene, generate_scene, load_task_assets, resolve_object_set
 from ncd_bench.video import VideoRecorder
@@ -217,8 +222,8 @@ def run_benchmark(
     from tqdm import tqdm
 
     task = load_task(task) if isinstance(task, str) else task
-    for name in policies:
-        make_policy(name)  # fail fast on an unknown name
+    # fail fast on an unknown name; the identities go into run.json
+    identities = {name: policy_identity(make_policy(name)) for name in policies}
     n_scenes = scenes if scenes is not None else task.protocol.scenes
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -227,6 +232,8 @@ def run_benchmark(
         raise NcdBenchError(
             f"{out} already holds results; pass --resume to continue, or use another --out"
         )
+    object_set = resolve_object_set(task)
+    folder_policies = _check_run_manifest(out, task, object_set, identities, resume)
     done = {(d["policy"], d["scene"]) for d in _read_jsonl(done_path)}
     kept = [r for r in _read_jsonl(results_path) if (r["policy"], r["scene"]) in done]
     _write_jsonl_atomic(results_path, kept)  # drop attempts of scenes cut off mid-way
@@ -237,7 +244,6 @@ def run_benchmark(
         for i in range(n_scenes)
         if (p, i) not in done
     ]
-    object_set = resolve_object_set(task)
     load_task_assets(task, progress=progress)  # build the cache once, before any worker starts
     bar = tqdm(total=len(jobs), desc=f"{task.name} scenes", disable=not progress)
     with results_path.open("a") as results_file, done_path.open("a") as done_file:
@@ -280,11 +286,74 @@ def run_benchmark(
                 finish(job, records)
     bar.close()
     records = _read_jsonl(results_path)
-    report = build_report(task, records, policies, object_set)
+    report = build_report(task, records, folder_policies, object_set)
     (out / "report.json").write_text(json.dumps(report, indent=2))
     (out / "report.md").write_text(report_markdown(report))
     plot_report(report, records, out)
     return report
+
+
+#: The file naming what a benchmark folder's results depend on (module docstring).
+RUN_MANIFEST = "run.json"
+
+
+def run_identity(task: TaskConfig, object_set: str) -> dict[str, Any]:
+    """The task as its results depend on it: ``auto`` resolved to ``object_set``; the
+    description and the scene count left out (more scenes extend a run)."""
+    data = task.to_dict()
+    data.pop("description", None)
+    data["objects"]["set"] = object_set
+    data["protocol"].pop("scenes", None)
+    return data
+
+
+def _differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two JSON values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        keys = sorted(set(a) | set(b))
+        return [d for k in keys for d in _differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".") or "(value)"]
+
+
+def _check_run_manifest(
+    out: Path,
+    task: TaskConfig,
+    object_set: str,
+    identities: dict[str, dict[str, Any]],
+    resume: bool,
+) -> list[str]:
+    """Check ``run.json`` against this run (on resume), update it; the folder's policies.
+
+    Raises:
+        NcdBenchError: resuming a folder of another task config, or with a policy whose
+            identity (weights, settings) differs from the one that wrote its results.
+    """
+    path = out / RUN_MANIFEST
+    task_id = run_identity(task, object_set)
+    stored: dict[str, Any] = {}
+    if resume and path.is_file():
+        stored = json.loads(path.read_text())
+        differ = _differing_keys(stored["task"], task_id)
+        if differ:
+            raise NcdBenchError(
+                f"{out} holds results of another task config ({', '.join(differ[:6])} differ); "
+                "use another --out"
+            )
+        for name, ident in identities.items():
+            old = stored["policies"].get(name)
+            if old is not None and old != ident:
+                raise NcdBenchError(
+                    f"{out}: policy '{name}' is not the one that wrote its results "
+                    f"({', '.join(_differing_keys(old, ident)[:6])} differ; other weights or "
+                    "settings): use another --out, or delete the folder"
+                )
+    elif resume and (out / "results.jsonl").exists():
+        log.warning("%s has no %s (an older run): its settings cannot be checked", out, path.name)
+    policies = {**stored.get("policies", {}), **identities}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"format": 1, "task": task_id, "policies": policies}, indent=1))
+    os.replace(tmp, path)
+    return list(policies)
 
 
 def _single_threaded_worker() -> None:

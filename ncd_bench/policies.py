@@ -13,11 +13,13 @@ the env without touching them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Protocol, runtime_checkable
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -112,6 +114,39 @@ def make_policy(name: str) -> Policy:
         if ep.name == name:
             return ep.load()()
     raise NcdBenchError(f"unknown policy '{name}'; available: {', '.join(available_policies())}")
+
+
+def policy_identity(policy: Policy) -> dict[str, Any]:
+    """What decides a policy's grasps, as JSON data (a benchmark folder resumes only with the
+    same; :func:`ncd_bench.bench.run_benchmark`).
+
+    A policy with an ``identity()`` method gives its own (the learned ones: the weights' hash and
+    the inference settings); a dataclass policy gives its class and init fields; any other its
+    class name.
+    """
+    identity = getattr(policy, "identity", None)
+    if callable(identity):
+        return identity()
+    out: dict[str, Any] = {"class": type(policy).__name__}
+    if dataclasses.is_dataclass(policy):
+        for f in dataclasses.fields(policy):
+            if f.init and f.name != "name":
+                out[f.name] = _as_json(getattr(policy, f.name))
+    return out
+
+
+def _as_json(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _as_json(dataclasses.asdict(value))
+    if isinstance(value, dict):
+        return {str(k): _as_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_as_json(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return repr(value)
 
 
 def _object_points(
@@ -362,5 +397,6 @@ __all__ = [
     "approach_angle_to_rotation",
     "available_policies",
     "make_policy",
+    "policy_identity",
     "register_policy",
 ]

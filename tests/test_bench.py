@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from ncd_bench.bench import check_regression, run_benchmark
+from ncd_bench.bench import check_regression, run_benchmark, run_identity
 from ncd_bench.cli import main
+from ncd_bench.config import load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 
@@ -90,6 +93,52 @@ def test_resume_after_a_crash_loses_nothing_and_duplicates_nothing(
     keys = [(r["policy"], r["scene"], r["attempt"]) for r in resumed]
     assert len(keys) == len(set(keys))
     assert _strip(resumed) == _strip(full)
+
+
+def test_resume_refuses_another_task_config(reference_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(reference_run, out)
+    task = load_task("smoke")
+    other = task.replace(protocol=replace(task.protocol, attempts_per_scene=3))
+    with pytest.raises(NcdBenchError, match="protocol.attempts_per_scene"):
+        run_benchmark(other, ["antipodal"], out, resume=True, progress=False)
+    # more scenes only extend a run: not a different config
+    assert run_identity(task.replace(protocol=replace(task.protocol, scenes=5)), "procedural") == (
+        run_identity(task, "procedural")
+    )
+
+
+def test_resume_refuses_a_policy_with_other_settings(reference_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(reference_run, out)
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["task"]["objects"]["set"] == "procedural"
+    key = next(k for k in manifest["policies"]["antipodal"] if k != "class")
+    manifest["policies"]["antipodal"][key] = "something else"
+    (out / "run.json").write_text(json.dumps(manifest))
+    with pytest.raises(NcdBenchError, match=f"'antipodal'.*{key}"):
+        run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
+
+
+def test_resume_with_a_new_policy_reports_every_policy(reference_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(reference_run, out)
+    report = run_benchmark("smoke", ["random"], out, resume=True, progress=False)
+    assert set(report["policies"]) == {"antipodal", "random"}
+    assert set(json.loads((out / "run.json").read_text())["policies"]) == {"antipodal", "random"}
+
+
+def test_learned_policies_are_told_apart_by_their_weights() -> None:
+    from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS, SHIPPED_WEIGHTS, LearnedPolicy
+
+    paper = LearnedPolicy(weights=SHIPPED_WEIGHTS).identity()
+    assert paper == LearnedPolicy(weights=SHIPPED_WEIGHTS).identity()
+    assert (
+        paper["weights_sha256"]
+        != LearnedPolicy(weights=SHIPPED_BODY_WEIGHTS).identity()["weights_sha256"]
+    )
+    assert paper != LearnedPolicy(weights=SHIPPED_WEIGHTS, min_score=0.2).identity()
+    json.dumps(paper)  # plain JSON data
 
 
 def test_regression_check_flags_a_drop(reference_run: Path, tmp_path: Path) -> None:

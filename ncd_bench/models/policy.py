@@ -11,9 +11,11 @@ checks the file's config hash (:func:`~ncd_bench.models.network.load_model`).
 
 from __future__ import annotations
 
+import hashlib
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -89,6 +91,22 @@ class LearnedPolicy:
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_score <= 1.0:
             raise NcdBenchError(f"min_score: must be in [0, 1], got {self.min_score}")
+
+    def identity(self) -> dict[str, Any]:
+        """What decides this policy's grasps: the weights' SHA-256 (so other weights under the
+        same name, e.g. after ``make train`` or with ``$NCD_BENCH_WEIGHTS``, differ) and the
+        settings (:func:`~ncd_bench.policies.policy_identity`)."""
+        path = Path(self.weights or default_weights())
+        digest = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+        return {
+            "class": type(self).__name__,
+            "weights_sha256": digest,
+            "use_ncd": self.use_ncd,
+            "inference": asdict(self.inference),
+            "avoid_failed": self.avoid_failed,
+            "min_score": self.min_score,
+            "housing_check": self.housing_check,
+        }
 
     @property
     def model(self) -> NCDGraspNet:
