@@ -21,9 +21,10 @@ import yaml
 
 from ncd_bench.exceptions import ConfigError
 from ncd_bench.gripper import CLOSING_SPEED_RANGE, GRIP_FORCE_RANGE
+from ncd_bench.paths import project_data_dir
 
 #: Where the shipped task configs live.
-TASKS_DIR = Path(__file__).resolve().parents[1] / "tasks"
+TASKS_DIR = project_data_dir("tasks")
 
 
 @dataclass(frozen=True)

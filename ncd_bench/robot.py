@@ -32,9 +32,10 @@ import numpy as np
 from ncd_bench import kinematics
 from ncd_bench.config import RobotConfig
 from ncd_bench.exceptions import AssetError, SimulationError
+from ncd_bench.paths import project_data_dir
 
 #: The robot's MJCF files.
-ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets" / "ur10_robotiq"
+ASSETS_DIR = project_data_dir("assets/ur10_robotiq")
 ARM_XML = ASSETS_DIR / "ur10.xml"
 GRIPPER_XML = ASSETS_DIR / "robotiq_2f85.xml"
 SCENE_XML = ASSETS_DIR / "scene.xml"

@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from ..exceptions import AssetError, ConfigError, OfflineError, UnknownObjectError
+from ..paths import project_data_dir
 
 __all__ = [
     "YcbObject",
@@ -69,8 +70,8 @@ class YcbManifest:
 
 
 def manifest_path() -> Path:
-    """``<repo>/assets/ycb/manifest.yaml`` (the package is used from a source checkout)."""
-    return Path(__file__).resolve().parents[2] / "assets" / "ycb" / "manifest.yaml"
+    """``assets/ycb/manifest.yaml`` of the checkout (or its copy in an installed wheel)."""
+    return project_data_dir("assets/ycb") / "manifest.yaml"
 
 
 def _positive(value: Any, where: str) -> float:
