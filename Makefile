@@ -21,7 +21,7 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
-# The main job on the embedded default (UR10 + 2F-85, procedural objects unless YCB is imported):
+# The main job on the embedded default (UR10 + 2F-85, the procedural objects that fit it):
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
 # `ncd` is the paper's method, `grasp-only` its baseline; `ncd-body`'s NCD learned the palm
 # housing too, which the paper's collision region leaves out, and the `-housing` variants check
