@@ -46,7 +46,8 @@ _PIXEL_PITCH = 3.0e-6
 #: holds collision-only geoms (e.g. convex decompositions), which must not show up in images.
 DEFAULT_GEOMGROUPS: tuple[int, ...] = (0, 1, 2)
 
-_BACKENDS = ("auto", "egl", "osmesa", "raycast")
+#: Depth render backends (``auto`` tries GL, then ray casting).
+RENDER_BACKENDS = ("auto", "egl", "osmesa", "raycast")
 
 
 @dataclass(frozen=True)
@@ -309,8 +310,10 @@ class DepthRenderer:
         backend: str = "auto",
         geomgroups: Sequence[int] = DEFAULT_GEOMGROUPS,
     ) -> None:
-        if backend not in _BACKENDS:
-            raise ConfigError(f"unknown render backend {backend!r}; choose one of {_BACKENDS}")
+        if backend not in RENDER_BACKENDS:
+            raise ConfigError(
+                f"unknown render backend {backend!r}; choose one of {RENDER_BACKENDS}"
+            )
         if any(not 0 <= int(g) < mujoco.mjNGROUP for g in geomgroups):
             raise ConfigError(f"geom groups must lie in [0, {mujoco.mjNGROUP}), got {geomgroups}")
         self._model = model

@@ -14,6 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from ncd_bench.camera import RENDER_BACKENDS
 from ncd_bench.exceptions import NcdBenchError
 
 log = logging.getLogger("ncd_bench")
@@ -75,13 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_task_arg(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
 
     p = sub.add_parser("scenes", help="generate and capture every scene of a task's protocol")
     _add_task_arg(p)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
-    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
 
     p = sub.add_parser("bench", help="run a task's grasping protocol for one or more policies")
     _add_task_arg(p)
@@ -102,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
-    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
     p.add_argument(
         "--video",
         type=int,
@@ -131,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--no-resume", action="store_true", help="regenerate every shard")
-    p.add_argument("--backend", default="auto", choices=["auto", "egl", "osmesa", "raycast"])
+    p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
     p.add_argument(
         "--split",
         default="train",

@@ -187,7 +187,11 @@ class Camera:
         self.cfg = scene.task.camera
         self.renderer = DepthRenderer(scene.model, scene.intrinsics, backend=backend)
         self.noise = DepthNoiseConfig(enabled=self.cfg.noise)
-        self.view_configs = plan_views(scene)
+        try:
+            self.view_configs = plan_views(scene)
+        except BaseException:  # an unreachable view: no GL context left open
+            self.renderer.close()
+            raise
         self.rgb = rgb
 
     def __enter__(self) -> Camera:

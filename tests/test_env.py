@@ -55,7 +55,12 @@ def test_a_step_reports_the_outcome_in_info() -> None:
     [
         ([0, 0, 0.05, 0, 0, 0, 0, 0.05, 0.02], "zero length"),
         ([0, 0, np.nan, 0, 0, -1, 0, 0.05, 0.02], "NaN"),
-        ([0, 0, 0.05], "9 entries"),
+        ([0, 0, 0.05], r"shape \(9,\)"),
+        ([[0, 0, 0.05], [0, 0, -1], [0, 0.05, 0.02]], r"shape \(9,\)"),  # 9 entries, not (9,)
+        ([5, 0, 0.05, 0, 0, -1, 0, 0.05, 0.02], r"entry 0 \(x\)"),  # off the workspace
+        ([0, 0, 0.05, 0, 0, -1, 0, -0.01, 0.02], r"entry 7 \(w\)"),  # was clipped silently
+        ([0, 0, 0.05, 0, 0, -1, 4.0, 0.05, 0.02], r"entry 6 \(phi\)"),
+        ([0, 0, 0.05, 0, 0, -100, 0, 0.05, 0.02], r"entry 5 \(v_z\)"),
     ],
 )
 def test_bad_actions_raise(action, message) -> None:
@@ -93,3 +98,50 @@ def test_async_vector_env() -> None:
     obs, _ = envs.reset(seed=[0, 1])
     assert obs["points"].shape == (2, 4000, 3)
     envs.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"max_attempts": 0}, "max_attempts"),
+        ({"max_attempts": 1.5}, "max_attempts"),
+        ({"max_points": -5}, "max_points"),
+        ({"collision_penalty": float("nan")}, "collision_penalty"),
+        ({"collision_penalty": -1.0}, "collision_penalty"),
+        ({"backend": "bogus"}, "backend"),
+        ({"render_mode": "human"}, "render_mode"),
+    ],
+)
+def test_bad_arguments_raise_at_construction(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        NCDGraspEnv(task="smoke", **kwargs)
+
+
+def test_a_failed_reset_leaves_no_episode() -> None:
+    from dataclasses import replace
+
+    from ncd_bench.config import load_task
+    from ncd_bench.exceptions import UnreachableError
+
+    task = load_task("smoke")
+    far = task.replace(camera=replace(task.camera, view_radius=3.0))  # views out of reach
+    env = NCDGraspEnv(task=far, max_points=4000)
+    with pytest.raises(UnreachableError):
+        env.reset(seed=0)
+    with pytest.raises(Exception, match="reset"):
+        env.step(env.action_space.sample())
+    env.close()
+
+
+def test_close_ends_the_episode_and_collision_reward_is_plain_zero() -> None:
+    env = NCDGraspEnv(render_mode="depth_array", **KW)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space["points"].contains(obs["points"])
+    # fingertips 3 cm into the table: a collision, with the default penalty 0
+    info = env.step(np.array([0, 0, 0.0, 0, 0, -1, 0.0, 0.05, 0.03], dtype=np.float32))[4]
+    if info["collided"]:
+        assert str(info["reward_collision"]) == "0.0"  # not -0.0
+    env.close()
+    assert env.render() is None
+    with pytest.raises(Exception, match="reset"):
+        env.step(np.array([0, 0, 0.05, 0, 0, -1, 0, 0.05, 0.02], dtype=np.float32))

@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ncd_bench.bench import objects_on_table
+from ncd_bench.camera import RENDER_BACKENDS
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import ExecutorConfig, execute_grasp
@@ -18,6 +19,9 @@ from ncd_bench.labels import SceneGeometry
 from ncd_bench.perception import Camera, Observation, colorize_depth
 from ncd_bench.robot import HOME_Q, WRIST_CAMERA_NAME
 from ncd_bench.scene import Scene, generate_scene, load_task_assets
+
+#: What each action entry is, for error messages.
+ACTION_NAMES = ("x", "y", "z", "v_x", "v_y", "v_z", "phi", "w", "d")
 
 
 class NCDGraspEnv(gym.Env):
@@ -38,7 +42,10 @@ class NCDGraspEnv(gym.Env):
     | 7 | opening width w | m | [0, 0.085] |
     | 8 | depth d (fingertips at +d along v) | m | [0, 0.05] |
 
-    A zero-length approach vector or a NaN/inf entry raises ``ValueError``.
+    An action of another shape, with a NaN/inf entry, outside these bounds (compared in float32;
+    ``np.clip(a, env.action_space.low, env.action_space.high)`` makes one fit) or with a
+    zero-length approach vector raises ``ValueError`` naming the entry: nothing is clipped or
+    run silently.
 
     ## Observation Space
     ``Dict``:
@@ -53,30 +60,35 @@ class NCDGraspEnv(gym.Env):
     | ``T_world_camera`` | (views, 4, 4) | float32 | camera poses, OpenCV convention |
 
     When the fused cloud has more than ``max_points`` points, a seeded random subset is kept.
+    The cloud is cropped to the task's ``camera.workspace``, which bounds ``points``.
 
     ## Rewards
     1 for a successful grasp, else 0, minus ``collision_penalty`` when the attempt collided
     (default 0). The terms are in ``info`` (``reward_success``, ``reward_collision``).
 
     ## Starting State
-    A scene of the task (``objects.count`` objects settled on the table), seeded by ``reset``'s
-    seed: scene ``seed`` of the task, so the same seed gives the same scene.
+    A scene of the task (``objects.count`` objects settled on the table),
+    ``generate_scene(task, seed)`` with ``reset``'s seed, so the same seed gives the same scene
+    (the benchmark's scene ``i`` is seed ``protocol.seed + i``). Without a seed, the env's
+    generator draws one (reported in ``info["seed"]``).
 
     ## Episode End
     ``terminated`` when the table is clear; ``truncated`` after ``max_attempts`` attempts
     (default: the task's ``protocol.attempts_per_scene``).
 
     ## Info
-    ``success`` (bool), ``outcome`` and ``reason`` (strings, see ``GraspOutcome``),
+    ``reset``: ``objects_left`` (int) and ``seed`` (int, the scene's seed).
+    ``step``: ``success`` (bool), ``outcome`` and ``reason`` (strings, see ``GraspOutcome``),
     ``collisions`` (int, collision events), ``collided`` (bool), ``gsr_collision`` (bool: the
     paper's exact check C(P, G) of the action on the true geometry before the attempt, what the
-    NCD learns), ``grasped_object`` (object name or None), ``objects_left`` (int), ``attempt``
+    NCD learns), ``grasped_object`` (the object the fingers closed on, also when it slipped, or None), ``objects_left`` (int), ``attempt``
     (int), ``reward_success``, ``reward_collision``.
 
     ## Arguments
     ``task`` (name or path of a task YAML, or a ``TaskConfig``), ``render_mode``
     (``rgb_array`` or ``depth_array``), ``max_points`` (int), ``collision_penalty`` (float),
-    ``max_attempts`` (int or None), ``backend`` (renderer: auto, egl, osmesa, raycast).
+    ``max_attempts`` (int >= 1, or None), ``backend`` (renderer: auto, egl, osmesa, raycast).
+    A bad value raises ``ValueError`` here, before any asset is loaded.
 
     ## Version History
     - v0: first version.
@@ -95,13 +107,25 @@ class NCDGraspEnv(gym.Env):
     ) -> None:
         self.task = load_task(task) if isinstance(task, str) else task
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise NcdBenchError(
+            raise ValueError(
                 f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}"
             )
+        if not _is_count(max_points):
+            raise ValueError(f"max_points must be an integer >= 1, got {max_points!r}")
+        if max_attempts is not None and not _is_count(max_attempts):
+            raise ValueError(f"max_attempts must be an integer >= 1 or None, got {max_attempts!r}")
+        if not (np.isfinite(collision_penalty) and collision_penalty >= 0):
+            raise ValueError(
+                f"collision_penalty must be a finite number >= 0, got {collision_penalty!r}"
+            )
+        if backend not in RENDER_BACKENDS:
+            raise ValueError(f"backend {backend!r} is not one of {', '.join(RENDER_BACKENDS)}")
         self.render_mode = render_mode
         self.max_points = int(max_points)
         self.collision_penalty = float(collision_penalty)
-        self.max_attempts = max_attempts or self.task.protocol.attempts_per_scene
+        self.max_attempts = (
+            self.task.protocol.attempts_per_scene if max_attempts is None else int(max_attempts)
+        )
         self.backend = backend
         self._pool = load_task_assets(self.task)
         self._scene: Scene | None = None
@@ -115,6 +139,8 @@ class NCDGraspEnv(gym.Env):
         intr = intrinsics_preset(self.task.camera.intrinsics)
         views = self.task.camera.views
         (x0, y0, z0), (x1, y1, z1) = self.task.camera.workspace
+        ws_low = np.array([x0, y0, z0], np.float32)[None].repeat(self.max_points, 0)
+        ws_high = np.array([x1, y1, z1], np.float32)[None].repeat(self.max_points, 0)
         low = np.array([x0, y0, z0, -1, -1, -1, -np.pi, 0.0, 0.0], dtype=np.float32)
         high = np.array(
             [x1, y1, z1, 1, 1, 1, np.pi, MAX_WIDTH, max(DEPTH_RANGE[1], 0.05)], dtype=np.float32
@@ -123,7 +149,10 @@ class NCDGraspEnv(gym.Env):
         big = np.float32(10.0)
         self.observation_space = spaces.Dict(
             {
-                "points": spaces.Box(-big, big, (self.max_points, 3), np.float32),
+                # the cloud is cropped to the workspace (zero padding lies inside it too)
+                "points": spaces.Box(
+                    np.minimum(ws_low, 0.0), np.maximum(ws_high, 0.0), (self.max_points, 3)
+                ),
                 "normals": spaces.Box(-1.0, 1.0, (self.max_points, 3), np.float32),
                 "mask": spaces.Box(0, 1, (self.max_points,), np.int8),
                 "depth": spaces.Box(
@@ -142,10 +171,11 @@ class NCDGraspEnv(gym.Env):
         else:
             self._seed = int(self.np_random.integers(0, 2**31 - 1))
         self._close_camera()
-        self._scene = generate_scene(self.task, self._seed, self._pool)
-        self._camera = Camera(
-            self._scene, backend=self.backend, rgb=self.render_mode == "rgb_array"
-        )
+        self._scene, self._obs = None, None
+        # Both built before either is kept: a failed reset leaves no half-made episode.
+        scene = generate_scene(self.task, self._seed, self._pool)
+        camera = Camera(scene, backend=self.backend, rgb=self.render_mode == "rgb_array")
+        self._scene, self._camera = scene, camera
         self._attempt = 0
         obs = self._capture()
         return obs, {"objects_left": len(objects_on_table(self._scene)), "seed": self._seed}
@@ -153,17 +183,25 @@ class NCDGraspEnv(gym.Env):
     def step(self, action: np.ndarray):
         if self._scene is None:
             raise NcdBenchError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (9,):
+        if np.shape(action) != (9,):
             raise ValueError(
-                f"action must have 9 entries (x, v, phi, w, d), got shape {np.shape(action)}"
+                f"action must have shape (9,): (x, v, phi, w, d), got shape {np.shape(action)}"
             )
+        a = np.asarray(action, dtype=np.float64)
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action contains NaN or inf: {a.tolist()}")
+        a32 = a.astype(np.float32)
+        low, high = self.action_space.low, self.action_space.high
+        bad = np.flatnonzero((a32 < low) | (a32 > high))
+        if len(bad):
+            i = int(bad[0])
+            raise ValueError(
+                f"action entry {i} ({ACTION_NAMES[i]}) = {a[i]:g} is outside "
+                f"[{low[i]:g}, {high[i]:g}] (action_space); np.clip(action, "
+                "env.action_space.low, env.action_space.high) makes it fit"
+            )
         if np.linalg.norm(a[3:6]) < 1e-9:
             raise ValueError("action's approach vector v (entries 3-5) has zero length")
-        a[7] = np.clip(a[7], 0.0, MAX_WIDTH)
-        a[8] = np.clip(a[8], 0.0, self.action_space.high[8])
         grasp = GraspBatch.from_array(a[None])
         gsr_collision = bool(SceneGeometry.from_scene(self._scene).collides(grasp)[0])
         result = execute_grasp(self._scene, grasp, ExecutorConfig())
@@ -174,7 +212,7 @@ class NCDGraspEnv(gym.Env):
         self._attempt += 1
         left = len(objects_on_table(self._scene))
         r_success = 1.0 if result.success else 0.0
-        r_collision = -self.collision_penalty if result.collided else 0.0
+        r_collision = -self.collision_penalty if result.collided and self.collision_penalty else 0.0
         obs = self._capture()
         info = {
             "success": result.success,
@@ -205,7 +243,7 @@ class NCDGraspEnv(gym.Env):
 
     def close(self) -> None:
         self._close_camera()
-        self._scene = None
+        self._scene, self._obs = None, None
 
     # --- helpers -----------------------------------------------------------------------------
     def _close_camera(self) -> None:
@@ -238,6 +276,11 @@ class NCDGraspEnv(gym.Env):
             "intrinsics": np.array([intr.fx, intr.fy, intr.cx, intr.cy], np.float32),
             "T_world_camera": np.stack([v.T_world_camera for v in obs.views]).astype(np.float32),
         }
+
+
+def _is_count(value: Any) -> bool:
+    """An integer >= 1 (a bool is not a count)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
 
 
 __all__ = ["NCDGraspEnv", "WRIST_CAMERA_NAME"]
