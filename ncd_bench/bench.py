@@ -222,6 +222,7 @@ def run_benchmark(
     from tqdm import tqdm
 
     task = load_task(task) if isinstance(task, str) else task
+    policies = list(dict.fromkeys(policies))  # a repeated name runs once
     # fail fast on an unknown name; the identities go into run.json
     identities = {name: policy_identity(make_policy(name)) for name in policies}
     n_scenes = scenes if scenes is not None else task.protocol.scenes
@@ -515,11 +516,38 @@ def plot_report(report: dict[str, Any], records: Sequence[Record], out: Path) ->
     plt.close(fig)
 
 
+def load_baseline(path: Path) -> dict[str, Any]:
+    """A baseline ``report.json`` for :func:`check_regression`.
+
+    Raises:
+        NcdBenchError: missing, not JSON, or without per-policy success rates.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise NcdBenchError(f"baseline report not found: {path}")
+    try:
+        baseline = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise NcdBenchError(f"baseline report {path} is not JSON: {exc}") from None
+    policies = baseline.get("policies") if isinstance(baseline, dict) else None
+    if not isinstance(policies, dict) or not all(
+        isinstance(v, dict) and isinstance(v.get("success_rate"), (int, float))
+        for v in policies.values()
+    ):
+        raise NcdBenchError(
+            f"baseline report {path} has no 'policies' mapping of policy -> {{'success_rate': x}} "
+            "(an ncd-bench report.json)"
+        )
+    return baseline
+
+
 def check_regression(report: dict[str, Any], baseline_path: Path, tolerance: float) -> list[str]:
     """Messages for every policy whose success rate fell below baseline - tolerance."""
-    baseline = json.loads(Path(baseline_path).read_text())
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise NcdBenchError(f"tolerance must be a finite number >= 0, got {tolerance}")
+    baseline = load_baseline(baseline_path)
     problems = []
-    for name, base in baseline.get("policies", {}).items():
+    for name, base in baseline["policies"].items():
         now = report["policies"].get(name)
         if now is None:
             problems.append(f"{name}: in the baseline but not in this run")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -27,10 +28,74 @@ def _add_task_arg(p: argparse.ArgumentParser) -> None:
 def _add_asset_workers_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers",
-        type=int,
+        type=_count,
         default=1,
         help="parallel processes (CoACD already uses every core through OpenMP)",
     )
+
+
+# --- argument types: bad values fail in argparse, with the flag's name (exit status 2) ---------
+
+
+def _count(text: str) -> int:
+    """An integer >= 1."""
+    value = _integer(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _natural(text: str) -> int:
+    """An integer >= 0."""
+    value = _integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def _nonnegative(text: str) -> float:
+    """A finite float >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    """A finite float > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    """A float in [0, 1]."""
+    value = _nonnegative(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1], got {text}")
+    return value
+
+
+def _out_dir(text: str) -> Path:
+    """An output folder: it may exist, but not as a file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} exists and is not a folder")
+    return path
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,20 +133,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = asub.add_parser("import-meshes", help="import any folder of .obj/.stl/.ply meshes as a set")
     p.add_argument("dir", type=Path)
     p.add_argument("--set", required=True, dest="set_name", help="name of the new object set")
-    p.add_argument("--density", type=float, default=500.0, help="kg/m^3 (default 500)")
-    p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (e.g. 0.001)")
+    p.add_argument("--density", type=_positive, default=500.0, help="kg/m^3 (default 500)")
+    p.add_argument("--scale", type=_positive, default=1.0, help="mesh units to metres (e.g. 0.001)")
     _add_asset_workers_arg(p)
 
     p = sub.add_parser("scene", help="generate one scene and capture it with the wrist camera")
     _add_task_arg(p)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--seed", type=_natural, default=0)
+    p.add_argument("--out", type=_out_dir, required=True)
     p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
 
     p = sub.add_parser("scenes", help="generate and capture every scene of a task's protocol")
     _add_task_arg(p)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument("--scenes", type=_count, default=None, help="override protocol.scenes")
     p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
 
     p = sub.add_parser("bench", help="run a task's grasping protocol for one or more policies")
@@ -93,8 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
         dest="policies",
         help="policy name (repeatable); see `ncd-bench policies`",
     )
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--workers", type=int, default=1, help="local worker processes (one scene each)")
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument(
+        "--workers", type=_count, default=1, help="local worker processes (one scene each)"
+    )
     p.add_argument(
         "--ray",
         default=None,
@@ -102,16 +169,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="run scenes on a Ray cluster ('auto', an address, or 'local')",
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+    p.add_argument("--scenes", type=_count, default=None, help="override protocol.scenes")
     p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
     p.add_argument(
         "--video",
-        type=int,
+        type=_natural,
         default=0,
         metavar="N",
         nargs="?",
         const=1,
-        help="record MP4 videos of every attempt of the first N scenes (default 1)",
+        help="record MP4 videos of every attempt of the first N scenes (bare --video: 1; "
+        "default: none)",
     )
     p.add_argument(
         "--check",
@@ -120,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="BASELINE_REPORT",
         help="exit 1 when a policy's success rate falls below the baseline's minus --tolerance",
     )
-    p.add_argument("--tolerance", type=float, default=0.05)
+    p.add_argument("--tolerance", type=_nonnegative, default=0.05)
 
     sub.add_parser("policies", help="list the available grasp policies")
 
@@ -128,9 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
         "datagen", help="training shards of a task (grasp labels, graspness, NCD pairs)"
     )
     _add_task_arg(p)
-    p.add_argument("--scenes", type=int, required=True)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--scenes", type=_count, required=True)
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument("--workers", type=_count, default=1)
     p.add_argument("--no-resume", action="store_true", help="regenerate every shard")
     p.add_argument("--backend", default="auto", choices=RENDER_BACKENDS)
     p.add_argument(
@@ -143,10 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the NCD grasp network on datagen shards")
     p.add_argument("config", type=Path, help="training YAML (e.g. tasks/train/ncd.yaml)")
     p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
-    p.add_argument("--epochs", type=int, default=None, help="override epochs")
+    p.add_argument("--epochs", type=_count, default=None, help="override epochs")
     p.add_argument("--data", default=None, help="override data (relative to the config)")
     p.add_argument("--out", default=None, help="override out (relative to the config)")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop after this long")
+    p.add_argument("--max-minutes", type=_positive, default=None, help="stop after this long")
     p.add_argument("--init", default=None, help="override init (relative to the config)")
     p.add_argument("--install", type=Path, default=None, help="copy the final weights here")
 
@@ -159,9 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
     p.add_argument("--data", type=Path, required=True, help="datagen shard folder")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--max-scenes", type=int, default=None)
-    p.add_argument("--workers", type=int, default=1, help="processes (one thread each)")
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument("--max-scenes", type=_count, default=None)
+    p.add_argument("--workers", type=_count, default=1, help="processes (one thread each)")
     p.add_argument(
         "--housing",
         action="store_true",
@@ -177,8 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="a split name and its shard folder (repeatable), e.g. seen=data/rrt-test-seen",
     )
     p.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument("--max-scenes", type=_count, default=None)
     p.add_argument(
         "--no-candidates",
         action="store_true",
@@ -187,16 +255,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("figures-ncd", help="pictures like the paper's Figs. 4-6")
     p.add_argument("--data", type=Path, required=True, help="held-out shard folder")
-    p.add_argument("--index", type=int, default=0, help="scene index in the folder")
+    p.add_argument("--index", type=_natural, default=0, help="scene index in the folder")
     p.add_argument("--report", type=Path, default=None, help="a bench report.json (Fig. 6)")
     p.add_argument("--weights", type=Path, default=None)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=_out_dir, required=True)
 
     p = sub.add_parser("eval-ap", help="AP_mu of policies on a task's scenes (GraspNet protocol)")
     _add_task_arg(p)
     p.add_argument("--policy", action="append", required=True, dest="policies")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--scenes", type=int, default=None, help="override protocol.scenes")
+    p.add_argument("--out", type=_out_dir, required=True)
+    p.add_argument("--scenes", type=_count, default=None, help="override protocol.scenes")
 
     p = sub.add_parser(
         "object-fit", help="lift rate of each object alone on the table (which objects fit)"
@@ -207,16 +275,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy", action="append", dest="policies", default=None, help="default: oracle"
     )
-    p.add_argument("--drops", type=int, default=10, help="single-object scenes per object")
-    p.add_argument("--attempts", type=int, default=3, help="grasp attempts per drop")
-    p.add_argument("--min-rate", type=float, default=0.8, help="share of drops lifted to fit")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--drops", type=_count, default=10, help="single-object scenes per object")
+    p.add_argument("--attempts", type=_count, default=3, help="grasp attempts per drop")
+    p.add_argument("--min-rate", type=_fraction, default=0.8, help="share of drops lifted to fit")
+    p.add_argument("--workers", type=_count, default=2, help="worker processes (default 2)")
+    p.add_argument("--out", type=_out_dir, required=True)
 
     p = sub.add_parser("bench-world", help="time scene generation, rendering, fusion, asset import")
     p.add_argument("--task", default="real_robot_table")
-    p.add_argument("--scenes", type=int, default=5)
-    p.add_argument("--out", type=Path, default=None, help="also write figures.json here")
+    p.add_argument("--scenes", type=_count, default=5)
+    p.add_argument("--out", type=_out_dir, default=None, help="also write figures.json here")
     return parser
 
 
@@ -328,9 +396,14 @@ def _dispatch(args: argparse.Namespace) -> int | None:
         from ncd_bench.models.network import load_model
         from ncd_bench.models.policy import default_weights
 
+        shard = args.data / f"scene_{args.index:05d}.npz"
+        if not shard.is_file():
+            raise NcdBenchError(
+                f"no shard {shard} (--data DIR --index N: a datagen folder's scene)"
+            )
         model, _ = load_model(args.weights or default_weights())
         args.out.mkdir(parents=True, exist_ok=True)
-        arrays = load_shard(args.data / f"scene_{args.index:05d}.npz")
+        arrays = load_shard(shard)
         summary: dict = {"scene": args.index, "data": str(args.data)}
         summary["fig4"] = figures.score_maps(model, arrays, args.out / "fig4_scores.png")
         truth = shard_collision_points(args.data, args.index)
@@ -472,17 +545,24 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 def _cmd_scenes(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from ncd_bench.bench import run_identity
     from ncd_bench.config import load_task
     from ncd_bench.scene import load_task_assets
 
     task = load_task(args.task)
     n = args.scenes if args.scenes is not None else task.protocol.scenes
     pool = load_task_assets(task, progress=True)
-    index_path = args.out / "scenes.jsonl"
+    index_path, task_path = args.out / "scenes.jsonl", args.out / "task.json"
     args.out.mkdir(parents=True, exist_ok=True)
+    identity = run_identity(task, pool[0].object_set)
     done = set()
-    if index_path.exists():  # resume: skip scenes already written
+    if index_path.exists():  # resume: skip scenes already written, of this task only
+        if task_path.is_file() and json.loads(task_path.read_text()) != identity:
+            raise NcdBenchError(
+                f"{args.out} holds scenes of another task config ({task_path}); use another --out"
+            )
         done = {json.loads(line)["seed"] for line in index_path.read_text().splitlines() if line}
+    task_path.write_text(json.dumps(identity, indent=1))
     with index_path.open("a") as index:
         for i in tqdm(range(n), desc=f"{task.name} scenes"):
             seed = task.protocol.seed + i
@@ -496,10 +576,10 @@ def _cmd_scenes(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ncd_bench.bench import check_regression, run_benchmark
+    from ncd_bench.bench import check_regression, load_baseline, run_benchmark
 
-    if args.check is not None and not args.check.is_file():
-        raise NcdBenchError(f"baseline report not found: {args.check}")
+    if args.check is not None:  # read before the run, not after it
+        load_baseline(args.check)
     report = run_benchmark(
         args.task,
         args.policies,

@@ -80,6 +80,8 @@ class PlacementConfig:
         _check(x0 < x1 and y0 < y1, "placement.region", "needs [[xmin, ymin], [xmax, ymax]]")
         _check(self.settle_speed > 0, "placement.settle_speed", "must be > 0")
         _check(self.max_settle_time > 0, "placement.max_settle_time", "must be > 0")
+        _check(self.drop_height >= 0, "placement.drop_height", "must be >= 0")
+        _check(self.max_attempts >= 1, "placement.max_attempts", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,14 @@ class CameraConfig:
     def __post_init__(self) -> None:
         _check(self.views >= 1, "camera.views", "must be >= 1")
         _check(self.voxel_size > 0, "camera.voxel_size", "must be > 0")
+        _check(self.view_radius >= 0, "camera.view_radius", "must be >= 0")
+        _check(self.view_height > 0, "camera.view_height", "must be > 0 (above the table)")
+        low, high = self.workspace
+        _check(
+            all(a < b for a, b in zip(low, high)),
+            "camera.workspace",
+            "needs [[xmin, ymin, zmin], [xmax, ymax, zmax]] with each min < max",
+        )
 
 
 @dataclass(frozen=True)
@@ -166,6 +176,16 @@ class ProtocolConfig:
     max_consecutive_failures: int = 0
     stop_when_clear: bool = True
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check(self.scenes >= 1, "protocol.scenes", "must be >= 1")
+        _check(self.attempts_per_scene >= 1, "protocol.attempts_per_scene", "must be >= 1")
+        _check(
+            self.max_consecutive_failures >= 0,
+            "protocol.max_consecutive_failures",
+            "must be >= 0 (0: off)",
+        )
+        _check(self.seed >= 0, "protocol.seed", "must be >= 0 (numpy seeds are non-negative)")
 
 
 @dataclass(frozen=True)
@@ -196,7 +216,8 @@ def load_task(path_or_name: str | Path) -> TaskConfig:
         ConfigError: the file is missing, is not valid YAML, or has unknown keys or bad values.
     """
     path = Path(path_or_name)
-    if not path.suffix and not path.exists():
+    # a shipped name wins over a folder of that name in the working directory (an --out)
+    if not path.suffix and not path.is_file():
         path = TASKS_DIR / f"{path_or_name}.yaml"
     if not path.is_file():
         shipped = sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))

@@ -115,11 +115,16 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
-from ncd_bench.assets import ObjectAsset
+from ncd_bench.assets import ObjectAsset, available_object_sets
 from ncd_bench.assets.pipeline import file_sha256
 from ncd_bench.collision import grasp_collisions, grown_gsr
 from ncd_bench.config import TaskConfig, from_dict, load_task, plain_data
-from ncd_bench.exceptions import NcdBenchError, SimulationError, UnreachableError
+from ncd_bench.exceptions import (
+    NcdBenchError,
+    SimulationError,
+    UnknownObjectError,
+    UnreachableError,
+)
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
 from ncd_bench.gripper import MAX_WIDTH, ROBOTIQ_2F85, GripperSpec
 from ncd_bench.labels import (
@@ -389,9 +394,20 @@ def training_pool(task: TaskConfig, progress: bool = False) -> list[ObjectAsset]
 
     Raises:
         NcdBenchError: fewer non-novel objects than ``objects.count``.
+        UnknownObjectError: ``objects.novel`` names an object outside the set (a typo).
     """
     novel = set(task.objects.novel)
-    pool = [a for a in load_task_assets(task, progress=progress) if a.name not in novel]
+    assets = load_task_assets(task, progress=progress)
+    known = set(available_object_sets().get(resolve_object_set(task), ())) | {
+        a.name for a in assets
+    }
+    unknown = sorted(novel - known)
+    if unknown:  # a typo would put the object into the training data
+        raise UnknownObjectError(
+            f"task '{task.name}': objects.novel names {unknown}, not objects of the "
+            f"'{resolve_object_set(task)}' set"
+        )
+    pool = [a for a in assets if a.name not in novel]
     if len(pool) < task.objects.count:
         raise NcdBenchError(
             f"task '{task.name}': {len(pool)} non-novel objects, but objects.count = "

@@ -141,6 +141,12 @@ def test_learned_policies_are_told_apart_by_their_weights() -> None:
     json.dumps(paper)  # plain JSON data
 
 
+def test_a_repeated_policy_runs_once(reference_run: Path, tmp_path: Path) -> None:
+    report = run_benchmark("smoke", ["antipodal", "antipodal"], tmp_path / "twice", progress=False)
+    assert _strip(_results(tmp_path / "twice")) == _strip(_results(reference_run))
+    assert report["policies"]["antipodal"]["attempts"] == len(_results(reference_run))
+
+
 def test_regression_check_flags_a_drop(reference_run: Path, tmp_path: Path) -> None:
     report = json.loads((reference_run / "report.json").read_text())
     rate = report["policies"]["antipodal"]["success_rate"]

@@ -61,6 +61,13 @@ def test_bad_yaml_is_a_config_error(tmp_path: Path) -> None:
         ("camera:\n  views: 0\n", "camera.views"),
         ("placement:\n  region: [[0.1, 0.1], [-0.1, -0.1]]\n", "placement.region"),
         ("- a list\n", "expected a mapping"),
+        ("protocol:\n  seed: -5\n", "protocol.seed"),
+        ("protocol:\n  scenes: 0\n", "protocol.scenes"),
+        ("protocol:\n  attempts_per_scene: 0\n", "protocol.attempts_per_scene"),
+        ("placement:\n  drop_height: -1\n", "placement.drop_height"),
+        ("placement:\n  max_attempts: 0\n", "placement.max_attempts"),
+        ("camera:\n  view_height: 0\n", "camera.view_height"),
+        ("camera:\n  workspace: [[0.2, -0.2, 0], [-0.2, 0.2, 0.2]]\n", "camera.workspace"),
     ],
 )
 def test_bad_values_are_reported(tmp_path: Path, text: str, message: str) -> None:
@@ -80,3 +87,55 @@ def test_cli_reports_bad_config_without_traceback(
     assert main(["tasks", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "placement.mdoe" in err and "Traceback" not in err
+
+
+def test_a_folder_named_like_a_task_does_not_hide_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "smoke").mkdir()  # e.g. an --out folder of that name
+    monkeypatch.chdir(tmp_path)
+    assert load_task("smoke").name == "smoke"
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["scene", "smoke", "--seed", "-1", "--out", "OUT"], "--seed"),
+        (["bench", "smoke", "--policy", "antipodal", "--scenes", "0", "--out", "OUT"], "--scenes"),
+        (
+            ["bench", "smoke", "--policy", "antipodal", "--workers", "-3", "--out", "OUT"],
+            "--workers",
+        ),
+        (
+            ["bench", "smoke", "--policy", "antipodal", "--tolerance", "nan", "--out", "OUT"],
+            "--tolerance",
+        ),
+        (["scene", "smoke", "--out", "FILE"], "--out"),
+        (["datagen", "smoke", "--scenes", "-2", "--out", "OUT"], "--scenes"),
+        (["figures-ncd", "--data", "OUT", "--index", "-1", "--out", "OUT"], "--index"),
+    ],
+)
+def test_bad_arguments_fail_in_the_parser_naming_the_flag(
+    tmp_path: Path, capsys: pytest.CaptureFixture, argv: list[str], flag: str
+) -> None:
+    (tmp_path / "file").write_text("")
+    argv = [
+        a.replace("OUT", str(tmp_path / "out")).replace("FILE", str(tmp_path / "file"))
+        for a in argv
+    ]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert f"argument {flag}" in capsys.readouterr().err
+
+
+def test_an_unusable_baseline_fails_before_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    baseline = tmp_path / "list.json"
+    baseline.write_text("[1, 2]")
+    out = tmp_path / "run"
+    argv = ["bench", "smoke", "--policy", "antipodal", "--out", str(out), "--check", str(baseline)]
+    assert main(argv) == 2
+    assert "policies" in capsys.readouterr().err
+    assert not (out / "results.jsonl").exists()  # nothing ran

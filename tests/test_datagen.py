@@ -33,7 +33,7 @@ from ncd_bench.datagen import (
     training_task,
     validate_shard,
 )
-from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.exceptions import NcdBenchError, UnknownObjectError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.labels import SceneGeometry, label_scene
 from ncd_bench.scene import generate_scene, resolve_object_set
@@ -322,3 +322,9 @@ def test_datagen_pins_the_object_set(dataset: Path, task: TaskConfig) -> None:
     assert training_task(auto, CFG).objects.set == resolve_object_set(auto) != "auto"
     # the shipped weights' training task names its set
     assert load_task("train_scenes").objects.set == "procedural"
+
+
+def test_a_misspelt_novel_object_is_refused(task: TaskConfig) -> None:
+    typo = task.replace(objects=replace(task.objects, novel=("marker", "ball_tenis")))
+    with pytest.raises(UnknownObjectError, match="ball_tenis"):
+        training_pool(typo)

@@ -131,6 +131,21 @@ def test_scene_command_writes_every_output(tmp_path: Path) -> None:
     assert len(cams["views"]) == 2 and cams["intrinsics"]["width"] == 640
 
 
+def test_scenes_command_resumes_only_its_own_task(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "scenes"
+    assert main(["scenes", "smoke", "--scenes", "1", "--out", str(out)]) == 0
+    assert (
+        main(["scenes", "smoke", "--scenes", "1", "--out", str(out)]) == 0
+    )  # resumed: nothing new
+    assert len((out / "scenes.jsonl").read_text().splitlines()) == 1
+    other = tmp_path / "two.yaml"
+    other.write_text("objects:\n  set: procedural\n  count: 2\nprotocol:\n  seed: 7\n")
+    assert main(["scenes", str(other), "--scenes", "1", "--out", str(out)]) == 2
+    assert "another task config" in capsys.readouterr().err
+
+
 def test_table_top_constant_matches_the_model(pool) -> None:
     from ncd_bench.scene import TABLE_HALF_EXTENTS, TABLE_TOP_Z
 

@@ -41,6 +41,7 @@ from tqdm import tqdm
 
 from ncd_bench.collision import PointIndex, region_collides
 from ncd_bench.datagen import load_shard, shard_collision_points
+from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import NCDGraspNet
 
@@ -119,7 +120,10 @@ def evaluate_ncd(
     for split, folder in splits.items():
         files = sorted(Path(folder).glob("scene_*.npz"))[:max_scenes]
         if not files:
-            raise FileNotFoundError(f"no shards in {folder} for split {split}")
+            raise NcdBenchError(
+                f"no shards in {folder} for split {split} (make them with ncd-bench datagen "
+                "TASK --split test-seen/test-novel)"
+            )
         truth, f_all, exact_obs, near = [], [], [], []
         cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         region = model.cfg.ncd_region

@@ -415,7 +415,14 @@ def load_model(
     path = Path(path)
     if not path.is_file():
         raise NcdBenchError(f"model weights not found: {path} (run `make train` to make them)")
-    blob = torch.load(path, map_location=device, weights_only=True)
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # not a torch file, truncated, or pickled arbitrary objects
+        raise NcdBenchError(
+            f"{path}: not an ncd-bench weight file ({type(exc).__name__})"
+        ) from None
+    if not isinstance(blob, dict) or "config" not in blob:
+        raise NcdBenchError(f"{path}: not an ncd-bench weight file (no config)")
     fmt = blob.get("format")
     if fmt not in (1, WEIGHTS_FORMAT):
         raise NcdBenchError(f"{path}: weight format {fmt}, expected {WEIGHTS_FORMAT} (or 1)")

@@ -155,6 +155,10 @@ def load_train_config(path: str | Path, **overrides: Any) -> tuple[TrainConfig, 
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise ConfigError(
+            f"{path}: a training config is a mapping of keys, got {type(raw).__name__}"
+        )
     raw.update({k: v for k, v in overrides.items() if v is not None})
     try:
         cfg = from_dict(TrainConfig, raw)
