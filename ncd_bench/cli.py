@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         "import-ycb", help="import a folder in the official YCB layout (<id>/google_16k/)"
     )
     p.add_argument("dir", type=Path)
-    p.add_argument("--ids", nargs="*", default=None, help="object ids (default: all found)")
+    p.add_argument("--ids", nargs="+", default=None, help="object ids (default: all found)")
     _add_asset_workers_arg(p)
     p = asub.add_parser(
         "fetch-ycb", help="download official *_google_16k.tgz archives, then import"

@@ -32,8 +32,8 @@ class ObjectsConfig:
     """Which objects populate a scene.
 
     Attributes:
-        set: Object set name. ``auto`` means ``ycb`` when it has been imported, else the built-in
-            ``procedural`` set (reports say which was used).
+        set: Object set name. ``auto`` means ``ycb`` when at least ``count`` YCB objects have
+            been imported, else the built-in ``procedural`` set (reports say which was used).
         names: Objects to draw from; ``None`` means every object of the set.
         count: Objects per scene (the paper's protocol uses 5).
         novel: Objects of the ``novel`` split (never seen in training); every other object is

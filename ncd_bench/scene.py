@@ -10,6 +10,7 @@ the same scene: the only randomness is one ``np.random.Generator`` seeded from t
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from ncd_bench.config import TaskConfig
 from ncd_bench.exceptions import NcdBenchError, SimulationError
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.robot import HOME_Q, SCENE_XML, Robot, add_wrist_camera, attach_robot, check_state
+
+log = logging.getLogger(__name__)
 
 #: Table top extent in the world frame [m] (scene.xml: a 0.8 x 1.0 m box centred at the origin).
 TABLE_HALF_EXTENTS = (0.4, 0.5)
@@ -182,11 +185,22 @@ def parking_position(index: int) -> tuple[float, float, float]:
 
 
 def resolve_object_set(task: TaskConfig) -> str:
-    """The object set a task uses: ``auto`` means YCB when imported, else procedural."""
+    """The object set a task uses: ``auto`` means YCB when at least ``objects.count`` YCB
+    objects are imported (enough for one scene), else procedural."""
     name = task.objects.set
     if name != "auto":
         return name
-    return "ycb" if "ycb" in asset_lib.available_object_sets() else "procedural"
+    ycb = asset_lib.available_object_sets().get("ycb", [])
+    if len(ycb) >= task.objects.count:
+        return "ycb"
+    if ycb:
+        log.warning(
+            "task '%s': only %d YCB objects imported (a scene needs %d); using the procedural set",
+            task.name,
+            len(ycb),
+            task.objects.count,
+        )
+    return "procedural"
 
 
 def load_task_assets(task: TaskConfig, progress: bool = False) -> list[asset_lib.ObjectAsset]:

@@ -7,6 +7,7 @@ small meshes; the full-set build is marked slow.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from ncd_bench.assets import (
     procedural_objects,
 )
 from ncd_bench.assets import ycb as ycb_module
+from ncd_bench.assets.cache import read_entry
 from ncd_bench.assets.pipeline import limit_hull_vertices, prepare_mesh
 from ncd_bench.assets.ycb import parse_manifest
 from ncd_bench.exceptions import AssetError, ConfigError, OfflineError, UnknownObjectError
@@ -183,6 +185,28 @@ def test_config_change_misses_the_cache(tmp_path: Path) -> None:
     assert a[0].visual_mesh.parent != b[0].visual_mesh.parent
 
 
+def test_a_cut_mesh_file_is_a_cache_miss_and_is_rebuilt(tmp_path: Path) -> None:
+    (a,) = load_object_set("procedural", names=["box_small"], cache=tmp_path, progress=False)
+    hull = a.hulls[0]
+    good = hull.read_bytes()
+    hull.write_bytes(b"")  # emptied (a crash, a full disk, a hand edit)
+    assert read_entry(a.visual_mesh.parent) is None
+    (b,) = load_object_set("procedural", names=["box_small"], cache=tmp_path, progress=False)
+    assert b.hulls[0].read_bytes() == good
+    # the cache is shareable: its json files follow the umask, not mkstemp's owner-only 0600
+    meta = a.visual_mesh.parent / "asset.json"
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert meta.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_an_unwritable_cache_is_one_clear_error(tmp_path: Path) -> None:
+    cache = tmp_path / "a_file"
+    cache.write_text("")
+    with pytest.raises(AssetError, match="cannot create the cache folder"):
+        load_object_set("procedural", names=["box_small"], cache=cache, progress=False)
+
+
 def test_limit_hull_vertices_keeps_volume() -> None:
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
     hull = limit_hull_vertices(sphere.vertices, 32)
@@ -192,9 +216,17 @@ def test_limit_hull_vertices_keeps_volume() -> None:
 
 def test_repair_of_holes_and_units() -> None:
     box = trimesh.creation.box(extents=(50.0, 40.0, 30.0))  # millimetres, but 3 m would trigger
-    big = trimesh.creation.box(extents=(3000.0, 400.0, 300.0))
+    big = trimesh.creation.box(extents=(1500.0, 400.0, 300.0))
     mesh, _, notes = prepare_mesh(big.vertices, big.faces, label="mm")
-    assert np.allclose(mesh.extents, (3.0, 0.4, 0.3)) and any("millimetres" in n for n in notes)
+    assert np.allclose(mesh.extents, (1.5, 0.4, 0.3)) and any("millimetres" in n for n in notes)
+    huge = trimesh.creation.box(extents=(5000.0, 5000.0, 5000.0))  # 5 m even as millimetres
+    with pytest.raises(AssetError, match="even read as millimetres"):
+        prepare_mesh(huge.vertices, huge.faces, label="huge")
+    # a flat sheet modelled with both sides: nothing left once the duplicates go
+    quad = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], dtype=float)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]])
+    with pytest.raises(AssetError, match="degenerate"):
+        prepare_mesh(quad, faces, label="sheet")
     with pytest.raises(AssetError, match="mm"):
         prepare_mesh(box.vertices * 1e-5, box.faces, label="tiny")
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=24)

@@ -97,6 +97,10 @@ def cache_key(
     return hashlib.sha256(blob).hexdigest()
 
 
+#: Key of ``asset.json`` that records each mesh file's size in bytes.
+FILE_SIZES = "file_sizes"
+
+
 def entry_dir(cache: Path, object_set: str, name: str, key: str) -> Path:
     """Where the entry for ``key`` lives (whether or not it exists yet)."""
     return Path(cache) / "objects" / object_set / name / key[:16]
@@ -112,9 +116,17 @@ def read_entry(path: Path) -> ObjectAsset | None:
         asset = ObjectAsset.from_dict(data["asset"], base=Path(path))
     except (OSError, ValueError, KeyError, TypeError, AssetError):
         return None
-    # Someone may have deleted files by hand: treat a partial entry as a miss.
+    # Someone may have deleted or cut files by hand: treat a partial entry as a miss.
     if not asset.visual_mesh.is_file() or not all(p.is_file() for p in asset.hulls):
         return None
+    sizes = data.get(FILE_SIZES)  # absent in entries written before sizes were recorded
+    if isinstance(sizes, dict):
+        for name, size in sizes.items():
+            try:
+                if (Path(path) / name).stat().st_size != size:
+                    return None
+            except OSError:
+                return None
     return asset
 
 
@@ -140,7 +152,10 @@ def _remove_stale_tmp(parent: Path) -> None:
 def staging_dir(final: Path) -> Iterator[Path]:
     """A fresh temporary directory next to ``final``; removed again unless committed."""
     parent = final.parent
-    parent.mkdir(parents=True, exist_ok=True)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # e.g. $NCD_BENCH_CACHE names a file, or no write permission
+        raise AssetError(f"cannot create the cache folder {parent}: {exc}") from None
     _remove_stale_tmp(parent)
     tmp = parent / f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
@@ -169,7 +184,10 @@ def commit_entry(tmp: Path, final: Path) -> None:
 
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write JSON to a temp file in the same directory, fsync, then ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise AssetError(f"cannot create the cache folder {path.parent}: {exc}") from None
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
@@ -177,6 +195,7 @@ def write_json_atomic(path: Path, data: Any) -> None:
             fh.write("\n")
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would keep a shared cache private
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -239,3 +258,10 @@ def update_set_manifest(
             data.update(info)
         write_json_atomic(path, data)
     return path
+
+
+def _umask() -> int:
+    """The process's umask (reading it means setting it; set it straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask

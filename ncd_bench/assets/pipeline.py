@@ -25,6 +25,7 @@ import trimesh
 from ..exceptions import AssetError
 from .cache import (
     ASSET_JSON,
+    FILE_SIZES,
     commit_entry,
     entry_dir,
     read_entry,
@@ -384,6 +385,11 @@ def prepare_mesh(
         )
         vertices = vertices * 0.001
         size *= 0.001
+        if size > _MAX_SIZE_M:
+            raise AssetError(
+                f"{label}: largest side is {size:.3g} m even read as millimetres; not a graspable "
+                "object (check the mesh's units, or pass scale=...)"
+            )
     if size < _MIN_SIZE_M:
         raise AssetError(
             f"{label}: largest side is {size * 1000:.3g} mm (< {_MIN_SIZE_M * 1000:.0f} mm); "
@@ -394,6 +400,11 @@ def prepare_mesh(
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
     clean_faces, dropped = _drop_bad_faces(np.asarray(mesh.faces))
+    if len(clean_faces) < 4:  # e.g. a flat sheet modelled with both sides
+        raise AssetError(
+            f"{label}: degenerate mesh: {len(clean_faces)} faces left after removing degenerate "
+            "and duplicate ones (a closed surface needs at least 4)"
+        )
     mesh = trimesh.Trimesh(np.asarray(mesh.vertices), clean_faces, process=False)
     mesh.remove_unreferenced_vertices()
     steps: list[str] = []
@@ -555,7 +566,10 @@ def _export_obj(mesh: trimesh.Trimesh, path: Path) -> None:
         digits=8,
         header=None,
     )
-    path.write_text(text, encoding="utf-8")
+    with path.open("w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())  # on disk before the entry is committed by a rename
 
 
 def build_entry(job: MeshJob, cache: Path) -> Path:
@@ -617,8 +631,11 @@ def build_entry(job: MeshJob, cache: Path) -> Path:
             "hull_volume_sum": float(sum(h.volume for h in hulls)),
             "convex_hull_volume": float(mesh.convex_hull.volume),
         }
+        # sizes let a reader tell a truncated or emptied file from a good one (read_entry)
+        sizes = {n: (tmp / n).stat().st_size for n in ("visual.obj", *hull_names)}
         write_json_atomic(
-            tmp / ASSET_JSON, {"asset": asset.to_dict(relative_to=final), "build": build}
+            tmp / ASSET_JSON,
+            {"asset": asset.to_dict(relative_to=final), "build": build, FILE_SIZES: sizes},
         )
         commit_entry(tmp, final)
     return final

@@ -222,6 +222,34 @@ def _safe_extract(archive: Path, dest: Path) -> None:
         tar.extractall(dest, members=members)  # noqa: S202 - members checked above
 
 
+def _download(url: str, path: Path, timeout: float) -> None:
+    """``url`` into ``path``: :class:`OfflineError` when the server cannot be reached, an
+    :class:`AssetError` for an HTTP error status or a local write failure."""
+    try:
+        response = urllib.request.urlopen(url, timeout=timeout)
+    except urllib.error.HTTPError as exc:  # reached, but refused
+        raise AssetError(f"{url}: the server answered HTTP {exc.code} ({exc.reason})") from None
+    except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as exc:
+        raise OfflineError(_offline_message(url, getattr(exc, "reason", exc))) from exc
+    with response:
+        try:
+            fh = open(path, "wb")  # noqa: SIM115 - two failure kinds, told apart below
+        except OSError as exc:
+            raise AssetError(f"cannot write {path}: {exc}") from None
+        with fh:
+            while True:
+                try:
+                    chunk = response.read(1 << 20)
+                except (TimeoutError, ConnectionError, OSError) as exc:
+                    raise OfflineError(_offline_message(url, exc)) from exc
+                if not chunk:
+                    break
+                try:
+                    fh.write(chunk)
+                except OSError as exc:
+                    raise AssetError(f"cannot write {path}: {exc}") from None
+
+
 def fetch_ycb(ids: Sequence[str] | None, dest: Path, *, timeout: float = 30) -> Path:
     """Download and extract the official google_16k archives of ``ids`` (None: all) to ``dest``.
 
@@ -234,24 +262,22 @@ def fetch_ycb(ids: Sequence[str] | None, dest: Path, *, timeout: float = 30) -> 
     todo = [oid for oid in resolve_ids(manifest, ids) if find_mesh(dest, manifest, oid) is None]
     if not todo:
         return dest
-    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise AssetError(f"cannot create the download folder {dest}: {exc}") from None
     for oid in todo:
         url = manifest.url(oid)
         with tempfile.TemporaryDirectory(prefix=".ycb-", dir=dest) as tmp:
             archive = Path(tmp) / f"{oid}_google_16k.tgz"
-            try:
-                with (
-                    urllib.request.urlopen(url, timeout=timeout) as response,
-                    open(archive, "wb") as fh,
-                ):
-                    shutil.copyfileobj(response, fh, length=1 << 20)
-            except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as exc:
-                reason = getattr(exc, "reason", exc)
-                raise OfflineError(_offline_message(url, reason)) from exc
+            _download(url, archive, timeout)
             try:
                 _safe_extract(archive, Path(tmp) / "x")
             except (tarfile.TarError, OSError) as exc:
-                raise AssetError(f"{url}: downloaded file is not a valid archive ({exc})") from exc
+                reason = " ".join(str(exc).split())  # tarfile's message spans lines
+                raise AssetError(
+                    f"{url}: downloaded file is not a valid archive ({reason})"
+                ) from exc
             extracted = find_mesh(Path(tmp) / "x", manifest, oid)
             if extracted is None:
                 raise AssetError(f"{url}: archive has no {manifest.mesh_path.format(id=oid)}")
