@@ -153,3 +153,16 @@ def test_table_top_constant_matches_the_model(pool) -> None:
     table = scene.model.geom("table")
     assert table.pos[2] + table.size[2] == pytest.approx(TABLE_TOP_Z)
     assert tuple(table.size[:2]) == pytest.approx(TABLE_HALF_EXTENTS)
+
+
+def test_auto_uses_ycb_only_with_a_scene_worth_of_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ncd_bench import assets as asset_lib
+    from ncd_bench.config import load_task
+    from ncd_bench.scene import resolve_object_set
+
+    task = load_task("pile")  # objects.set: auto, 5 per scene
+    assert task.objects.set == "auto"
+    for n, want in ((0, "procedural"), (2, "procedural"), (5, "ycb")):
+        sets = {"procedural": ["x"], **({"ycb": [f"y{i}" for i in range(n)]} if n else {})}
+        monkeypatch.setattr(asset_lib, "available_object_sets", lambda sets=sets: sets)
+        assert resolve_object_set(task) == want, n
