@@ -46,14 +46,14 @@ WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
 BODY_WEIGHTS ?= ncd_bench/models/weights/ncd_procedural_body.pt
 train: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
-	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data ../../$(TRAIN_DATA) --resume
-	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage2.yaml --data ../../$(TRAIN_DATA) --resume
+	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data $(abspath $(TRAIN_DATA)) --resume
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage2.yaml --data $(abspath $(TRAIN_DATA)) --resume
 	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2
-	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data ../../$(TRAIN_DATA) \
-		--candidates ../../$(TRAIN_DATA)-mined --resume --install $(WEIGHTS)
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data $(abspath $(TRAIN_DATA)) \
+		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(WEIGHTS)
 	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage3/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined3 --workers 2 --housing
-	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data ../../$(TRAIN_DATA) \
-		--candidates ../../$(TRAIN_DATA)-mined3 --resume --install $(BODY_WEIGHTS)
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data $(abspath $(TRAIN_DATA)) \
+		--candidates $(abspath $(TRAIN_DATA))-mined3 --resume --install $(BODY_WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12

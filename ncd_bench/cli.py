@@ -383,6 +383,8 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             name, sep, folder = item.partition("=")
             if not sep or not name or not folder:
                 raise NcdBenchError(f"--split wants NAME=DIR, got '{item}'")
+            if name in splits:
+                raise NcdBenchError(f"--split {name} given twice ({splits[name]}, {folder})")
             splits[name] = Path(folder)
         model, _ = load_model(args.weights or default_weights())
         evaluate_ncd(
@@ -401,6 +403,8 @@ def _dispatch(args: argparse.Namespace) -> int | None:
             raise NcdBenchError(
                 f"no shard {shard} (--data DIR --index N: a datagen folder's scene)"
             )
+        if args.report is not None and not args.report.is_file():
+            raise NcdBenchError(f"--report: no file {args.report} (a bench report.json)")
         model, _ = load_model(args.weights or default_weights())
         args.out.mkdir(parents=True, exist_ok=True)
         arrays = load_shard(shard)

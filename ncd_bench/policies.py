@@ -32,7 +32,14 @@ from ncd_bench.perception import Observation
 from ncd_bench.scene import TABLE_TOP_Z
 
 #: The learned policies; ``NAME@WEIGHTS`` runs one with another weight file.
-LEARNED_POLICIES = ("ncd", "grasp-only", "ncd-housing", "grasp-only-housing", "ncd-body")
+LEARNED_POLICIES = (
+    "ncd",
+    "grasp-only",
+    "ncd-housing",
+    "grasp-only-housing",
+    "ncd-body",
+    "ncd-refine",
+)
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
 
@@ -88,7 +95,8 @@ def available_policies() -> list[str]:
 def make_policy(name: str) -> Policy:
     """Build the policy called ``name``.
 
-    ``ncd@PATH`` / ``grasp-only@PATH`` are the learned policies with the weights at ``PATH``.
+    ``NAME@PATH`` (NAME one of :data:`LEARNED_POLICIES`) is that learned policy with the weights
+    at ``PATH``.
 
     Raises:
         NcdBenchError: unknown name (the message lists the available ones), missing weights.
@@ -98,18 +106,10 @@ def make_policy(name: str) -> Policy:
     base, sep, weights = name.partition("@")
     if sep and base in LEARNED_POLICIES:
         # "ncd@runs/ablation/model.pt": a learned policy with other weights
-        from pathlib import Path
-
-        from ncd_bench.models.policy import LearnedPolicy
-
         if not Path(weights).is_file():
             raise NcdBenchError(f"policy '{name}': no weights file {weights}")
-        return LearnedPolicy(
-            name=name,
-            use_ncd=base.startswith("ncd"),
-            weights=Path(weights),
-            housing_check=base.endswith("-housing"),
-        )
+        # the base policy's settings (ranking, refinement, housing check), other weights
+        return dataclasses.replace(_BUILTIN[base](), name=name, weights=Path(weights))
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
             return ep.load()()

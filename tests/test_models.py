@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -189,6 +190,27 @@ def test_train_writes_curves_checkpoints_and_resumes(dataset: Path, tmp_path: Pa
     assert [int(r["epoch"]) for r in rows] == [1, 2]  # resumed at epoch 2, epoch 1 kept
     model, meta = load_model(final)
     assert meta["trained_epochs"] == 2 and meta["train_scenes"] == 1
+    # A finished run, resumed again: nothing trains and model.pt keeps its bytes (mining and
+    # benchmark folders key on its hash, so `make train` can be rerun).
+    digest = hashlib.sha256(final.read_bytes()).hexdigest()
+    train(cfg2, base, resume=True, progress=False)
+    assert hashlib.sha256(final.read_bytes()).hexdigest() == digest
+    # A crash after the metrics row but before the checkpoint: the resumed run has one row
+    # per epoch.
+    with (run / "metrics.csv").open("a") as fh:
+        fh.write(",".join(["3"] + [""] * (len(rows[0]) - 1)) + "\n")
+    cfg3, _ = load_train_config(cfg_path, epochs=3)
+    train(cfg3, base, resume=True, progress=False)
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    # Another training config is refused, naming what differs; epochs may change.
+    other, _ = load_train_config(cfg_path, epochs=4, lr=0.01)
+    with pytest.raises(NcdBenchError, match="lr"):
+        train(other, base, resume=True, progress=False)
+    # A fresh run in the folder starts clean: a later resume cannot pick up the old checkpoint.
+    train(cfg, base, progress=False)
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1]
 
 
 def test_ncd_pairs_mix_label_grasps_balanced(shard: dict[str, np.ndarray]) -> None:
@@ -649,8 +671,24 @@ def test_policy_names_with_weights(tmp_path: Path) -> None:
     b = make_policy("ncd-body")
     assert isinstance(b, LearnedPolicy) and b.use_ncd and b.weights == SHIPPED_BODY_WEIGHTS
     assert not b.housing_check
+    r = make_policy(f"ncd-refine@{path}")  # keeps its refinement steps
+    assert isinstance(r, LearnedPolicy) and r.inference.refine_steps > 0 and r.weights == path
     with pytest.raises(NcdBenchError, match="no weights file"):
         make_policy(f"ncd@{tmp_path / 'missing.pt'}")
+
+
+def test_weights_that_do_not_fit_the_network_are_one_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "m.pt"
+    save_model(path, NCDGraspNet())
+    blob = torch.load(path, weights_only=True)
+    key = next(iter(blob["state_dict"]))
+    blob["state_dict"][key] = torch.zeros(3)  # another version's layer shape
+    torch.save(blob, path)
+    with pytest.raises(NcdBenchError, match="do not fit"):
+        load_model(path)
+    path.write_text("not a torch file")
+    with pytest.raises(NcdBenchError, match="not an ncd-bench weight file"):
+        load_model(path)
 
 
 def test_untrained_model_still_plans_and_refine_raises_f(shard: dict[str, np.ndarray]) -> None:

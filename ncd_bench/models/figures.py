@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ncd_bench.collision import grasp_collides
+from ncd_bench.collision import region_collides
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import FINGER_LENGTH, FINGER_WIDTH
 from ncd_bench.models.network import NCDGraspNet
@@ -90,7 +90,8 @@ def collision_panels(
     path: Path,
     top: int = 20,
 ) -> dict[str, float]:
-    """Fig. 5: the ``top`` grasps of grasp-only and of NCD, coloured by the exact check.
+    """Fig. 5: the ``top`` grasps of grasp-only and of NCD, coloured by the exact check of the
+    region the model's NCD learned (``model.cfg.ncd_region``).
 
     Args:
         scene_points: complete scene geometry (e.g. ``SceneGeometry.collision_points()``) for
@@ -105,7 +106,9 @@ def collision_panels(
     for ax, use_ncd, title in ((axes[0], False, "grasp-only"), (axes[1], True, "grasp x NCD")):
         r = model.plan(arrays["points"], arrays["normals"], use_ncd=use_ncd)
         best = r.grasps[np.arange(min(top, len(r.grasps)))]
-        coll = grasp_collides(scene_points, best) if len(best) else np.zeros(0, bool)
+        # the region the NCD learned (the paper's GSR, or GSR + palm housing)
+        region = model.cfg.ncd_region
+        coll = region_collides(scene_points, best, region) if len(best) else np.zeros(0, bool)
         stats[title] = float(coll.mean()) if len(best) else float("nan")
         p = r.points
         ax.scatter(p[:, 0], p[:, 1], c=p[:, 2], s=2, cmap="Greys", alpha=0.5)

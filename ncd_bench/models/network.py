@@ -442,6 +442,13 @@ def load_model(
             f"{config_hash(expected)} was asked for; retrain (make train) or use matching weights"
         )
     model = NCDGraspNet(cfg)
-    model.load_state_dict(blob["state_dict"])
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError) as exc:  # layer shapes of another code version
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise NcdBenchError(
+            f"{path}: its tensors do not fit this version's network for its config ({first}); "
+            "retrain (make train) or use weights of this version"
+        ) from None
     model.to(device).eval()
     return model, dict(blob.get("meta", {}))

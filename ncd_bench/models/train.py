@@ -92,8 +92,8 @@ class TrainConfig:
         seed: Seed of the weights and of every sample drawn.
         device: ``auto`` (CUDA when present), ``cpu`` or ``cuda``.
         threads: CPU threads of torch.
-        max_minutes: Stop (with a checkpoint, resumable) after this much wall time (None: no
-            limit).
+        max_minutes: Stop (with a checkpoint, resumable) after this much wall time of this
+            invocation (None: no limit).
         init: Weights to start from (a ``model.pt`` of the same architecture, or a paper-GSR
             one for a ``"body"`` model: :func:`~ncd_bench.models.network.init_from`; relative
             to the config): a later training stage. None: fresh weights from ``seed``.
@@ -300,10 +300,39 @@ def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
+def _run_identity(cfg: TrainConfig, manifest: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint's training depends on: the config without its paths (they may be
+    spelt differently), epochs and max_minutes (a resume may extend or budget a run), and the
+    data's fingerprint."""
+    data = cfg.to_dict()
+    for key in ("data", "out", "init", "candidates", "epochs", "max_minutes", "threads", "device"):
+        data.pop(key, None)
+    data["data_fingerprint"] = manifest.get("fingerprint")
+    data["init"] = cfg.init is not None
+    data["candidates"] = cfg.candidates is not None
+    return json.loads(json.dumps(data))
+
+
+def _truncate_metrics(csv_path: Path, epochs: int) -> None:
+    """Keep the header and the rows of the first ``epochs`` epochs."""
+    if not csv_path.exists():
+        return
+    with csv_path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= epochs]
+    if len(kept) != len(rows):
+        with csv_path.open("w", newline="") as fh:
+            csv.writer(fh).writerows(kept)
+
+
 def train(
     cfg: TrainConfig, base: Path | None = None, resume: bool = False, progress: bool = True
 ) -> Path:
     """Run (or resume) a training run; returns the path of the final ``model.pt``.
+
+    With ``resume``, a run folder's checkpoint continues (refused when the training config or
+    the data differ, see :func:`_run_identity`); a finished run returns its ``model.pt``
+    unchanged. Without it, an earlier run's files in ``out`` are removed first.
 
     Raises:
         NcdBenchError: missing data, a checkpoint of another config on resume.
@@ -328,16 +357,31 @@ def train(
     start_epoch, elapsed = 0, 0.0
     ckpt = out / "last.pt"
     csv_path = out / "metrics.csv"
+    final = out / "model.pt"
+    run_id = _run_identity(cfg, manifest)
     if resume and ckpt.is_file():
         state = torch.load(ckpt, map_location=device, weights_only=False)
         if state["config_hash"] != config_hash(cfg.model):
             raise NcdBenchError(f"{ckpt} is a checkpoint of another model config; use a new out")
+        stored = state.get("run")  # absent in checkpoints written before it was recorded
+        if stored is not None and stored != run_id:
+            differ = sorted(k for k in set(stored) | set(run_id) if stored.get(k) != run_id.get(k))
+            raise NcdBenchError(
+                f"{ckpt} is a checkpoint of another training config ({', '.join(differ)} "
+                "differ; only epochs and max_minutes may change on resume); use a new out"
+            )
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         start_epoch, elapsed = state["epoch"], state["elapsed"]
+        if start_epoch >= cfg.epochs and final.is_file():
+            # Finished: the same bytes again (mining and benchmark folders key on its hash).
+            log.info("%s is complete (%d epochs); nothing to train", out, start_epoch)
+            return final
+        _truncate_metrics(csv_path, start_epoch)  # rows written after the checkpoint (a crash)
         log.info("resumed %s at epoch %d", ckpt, start_epoch)
-    elif csv_path.exists():
-        csv_path.unlink()
+    else:  # a fresh run: nothing of an earlier run in this folder may be resumed or kept
+        for stale in (ckpt, final, csv_path, out / "curves.png"):
+            stale.unlink(missing_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     fieldnames = ["epoch", "lr", "seconds"] + [f"train_{k}" for k in LOGGED_TERMS]
     fieldnames += [f"val_{k}" for k in LOGGED_TERMS] + [
@@ -349,7 +393,8 @@ def train(
         with csv_path.open() as fh:
             fieldnames = next(csv.reader(fh), fieldnames)
     model.train()
-    t_start = time.time() - elapsed
+    t_start = time.time() - elapsed  # the run's clock, over every invocation
+    t_invocation = time.time()  # max_minutes: this invocation's budget
     stopped_early = False
     for epoch in range(start_epoch, cfg.epochs):
         rng = np.random.default_rng([cfg.seed, 0, epoch])
@@ -401,6 +446,7 @@ def train(
                 "epoch": epoch + 1,
                 "elapsed": time.time() - t_start,
                 "config_hash": config_hash(cfg.model),
+                "run": run_id,
             },
         )
         log.info(
@@ -408,10 +454,9 @@ def train(
             epoch + 1,
             {k: round(v, 4) for k, v in row.items() if isinstance(v, float)},
         )
-        if cfg.max_minutes is not None and (time.time() - t_start) / 60 > cfg.max_minutes:
+        if cfg.max_minutes is not None and (time.time() - t_invocation) / 60 > cfg.max_minutes:
             stopped_early = epoch + 1 < cfg.epochs
             break
-    final = out / "model.pt"
     with csv_path.open() as fh:
         last = list(csv.DictReader(fh))[-1]
     meta = {
