@@ -216,7 +216,10 @@ def read_set_manifest(cache: Path, object_set: str) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise AssetError(f"cannot read set manifest {path}: {exc}") from exc
+        raise AssetError(
+            f"cannot read set manifest {path}: {exc}; delete it and import the set again "
+            "(the object entries stay cached)"
+        ) from exc
     if not isinstance(data, dict) or not isinstance(data.get("objects"), dict):
         raise AssetError(f"malformed set manifest {path}: no 'objects' table")
     return data
