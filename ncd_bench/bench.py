@@ -484,13 +484,14 @@ def plot_report(report: dict[str, Any], records: Sequence[Record], out: Path) ->
     succ = [report["policies"][n]["success_rate"] for n in names]
     coll = [report["policies"][n]["collision_attempt_rate"] for n in names]
     x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.2))
+    fig, ax = plt.subplots(figsize=(3.8 + 1.6 * len(names), 3.2))
     ax.bar(x - 0.2, succ, 0.4, label="success rate")
     ax.bar(x + 0.2, coll, 0.4, label="attempts with a collision")
     ax.axhline(PAPER_REAL_ROBOT_SUCCESS, color="k", ls="--", lw=1, label="paper (real robot)")
     ax.set_xticks(x, names)
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8, loc="lower right")
+    # beside the axes: inside, it would cover some policy's bars
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.set_title(f"{report['task']} ({report['object_set']} objects)")
     fig.tight_layout()
     fig.savefig(out / "rates.png", dpi=120)

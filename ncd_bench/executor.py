@@ -107,7 +107,7 @@ class CollisionEvent:
     robot_body: str
     other_body: str
     peak_force: float
-    first_time: float
+    first_time: float  # [s] after the attempt's start
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -166,6 +166,7 @@ class _ContactMonitor:
         self,
         scene: Scene,
         cfg: ExecutorConfig,
+        t0: float,
         t_end: float,
         on_step: Callable[[mujoco.MjData], None] | None = None,
     ) -> None:
@@ -173,6 +174,7 @@ class _ContactMonitor:
         self.on_step = on_step
         self.scene = scene
         self.cfg = cfg
+        self.t0 = t0  # the attempt's start: event times are relative to it, like sim_time
         self.t_end = t_end
         self.phase = "transit"
         self.events: dict[tuple[int, int], CollisionEvent] = {}
@@ -210,7 +212,7 @@ class _ContactMonitor:
                     robot_body=self.scene.model.body(int(robot_b)).name,
                     other_body=self.scene.model.body(int(other_b)).name,
                     peak_force=force,
-                    first_time=float(data.time),
+                    first_time=float(data.time - self.t0),
                 )
             else:
                 event.peak_force = max(event.peak_force, force)
@@ -305,7 +307,7 @@ def execute_grasp(
     T_world_tcp = _translate(T_world_grasp, float(g.depths[0]) * approach)
     T_world_pre = _translate(T_world_tcp, -cfg.pregrasp_distance * approach)
     T_world_lift = _translate(T_world_tcp, np.array([0.0, 0.0, cfg.lift_height]))
-    monitor = _ContactMonitor(scene, cfg, t_end=t0 + cfg.max_sim_time, on_step=on_step)
+    monitor = _ContactMonitor(scene, cfg, t0=t0, t_end=t0 + cfg.max_sim_time, on_step=on_step)
     z_before = {body: float(T[2, 3]) for body, T in scene.object_poses().items()}
     target_guess = intended_target(scene, T_world_grasp[:3, 3])
     if target_guess is not None:
@@ -324,10 +326,12 @@ def execute_grasp(
             message=message,
         )
 
-    # Plan everything first: an unreachable grasp does not move the robot.
+    # Plan everything first: an unreachable grasp does not move the robot (the runner then
+    # tries the next one from the same state), the lift included.
     try:
         q_pre = robot.ik(data, T_world_pre, robot.arm_q(data))
         approach_path = _line_path(robot, data, T_world_pre, T_world_tcp, q_pre)
+        planned_lift = _line_path(robot, data, T_world_tcp, T_world_lift, approach_path[-1])
     except UnreachableError as exc:
         return finish(GraspOutcome.UNREACHABLE, message=str(exc))
 
@@ -352,12 +356,12 @@ def execute_grasp(
         z_start = z_before[target]
         # 4. lift.
         monitor.phase = "lift"
-        try:
+        try:  # from where the arm is now (contacts may have moved the tcp a little)
             lift_path = _line_path(
                 robot, data, robot.T_world_tcp(data), T_world_lift, robot.arm_q(data)
             )
-        except UnreachableError as exc:
-            return finish(GraspOutcome.UNREACHABLE, target, message=f"lift: {exc}")
+        except UnreachableError:  # the robot has moved: lift along the planned line instead
+            lift_path = planned_lift
         lift_time = max(cfg.lift_height / cfg.lift_speed, 0.2)
         robot_lib.follow_joint_path(robot, data, lift_path, lift_time, callback=monitor)
         if target not in objects_between_fingers(scene):

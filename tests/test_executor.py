@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ncd_bench.config import ObjectsConfig, PlacementConfig, load_task
-from ncd_bench.executor import GraspOutcome, execute_grasp
+from ncd_bench.executor import ExecutorConfig, GraspOutcome, execute_grasp
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.scene import Scene, generate_scene
 
@@ -87,6 +87,27 @@ def test_unreachable_grasp_does_not_move_the_robot() -> None:
     result = execute_grasp(scene, _top_down(1.5, 0.0, 0.1, 0.0, 0.05))
     assert result.outcome is GraspOutcome.UNREACHABLE
     np.testing.assert_array_equal(scene.robot.arm_q(scene.data), q_before)
+
+
+def test_a_grasp_whose_lift_is_unreachable_does_not_move_the_robot() -> None:
+    # The lift is planned with the approach: out of reach, nothing moves (the runner may then
+    # try the next grasp from the same state), instead of failing with the object in hand.
+    scene = _blocks_scene([(0.0, 0.0)])
+    obj = scene.objects[0]
+    top = scene.mesh_in_world(obj.body).bounds[1, 2]
+    q_before = scene.robot.arm_q(scene.data)
+    grasp = _top_down(obj.pos[0], obj.pos[1], top - 0.03, 0.0, 0.065)
+    result = execute_grasp(scene, grasp, ExecutorConfig(lift_height=3.0))
+    assert result.outcome is GraspOutcome.UNREACHABLE and result.sim_time == 0.0
+    np.testing.assert_array_equal(scene.robot.arm_q(scene.data), q_before)
+
+
+def test_collision_times_are_relative_to_the_attempt() -> None:
+    scene = _blocks_scene([(0.0, 0.0)])
+    for _ in range(2):  # the second attempt starts seconds into the scene's simulated time
+        result = execute_grasp(scene, _top_down(0.1, 0.1, 0.0, 0.0, 0.05, depth=0.02))
+        assert result.collisions
+        assert all(0.0 <= e.first_time <= result.sim_time for e in result.collisions)
 
 
 def test_same_scene_and_grasp_give_the_same_outcome() -> None:
