@@ -106,7 +106,7 @@ def attach_robot(scene: mujoco.MjSpec, cfg: RobotConfig) -> None:
     set from ``cfg.grip_force``; with ``"menagerie"`` MuJoCo Menagerie's ``robotiq_2f85`` is (see
     :func:`load_menagerie_gripper`). Menagerie's grip force is its own and fixed: its actuator
     saturates at ``forcerange`` +-5 (on the driver tendon), which the 4-bar linkage turns into a
-    width-dependent pad force (measured: ~25 N per pad at 3 cm, ~46 N at 5 cm, ~51 N at 7 cm), so
+    width-dependent pad force (measured: ~45 N per pad at 3 cm, ~46 N at 5 cm, ~51 N at 7 cm), so
     ``cfg.grip_force`` is not used (no single scale of the force limit would map it).
 
     Raises:
@@ -707,7 +707,8 @@ def close_gripper(
 
     The width target ramps down at the closing speed; once the fingers stop moving it jumps to 0,
     so the servo saturates and squeezes with the configured grip force (the actuator's force limit;
-    Menagerie's gripper: its own fixed limit, see :func:`attach_robot`). Widths go through
+    Menagerie's gripper: its own fixed limit, see :func:`attach_robot`). On an object narrower
+    than grip force / kp (6 mm at 60 N) the servo's pull, kp x width, stays below the limit. Widths go through
     :meth:`Robot.command_gripper`, so this works for either gripper.
     """
     model = robot.model

@@ -14,8 +14,11 @@
   The site "tcp" is midway between the fingertips.
 
   Actuation: one position actuator on the tendon "width" (the gap between the pads, in metres).
-  Its force limit is the grip force: when a commanded width is smaller than the object, the servo
-  saturates and squeezes with exactly that force. ncd_bench.robot sets the force from the config.
+  Its force limit is the grip force: when a commanded width is smaller than the object by more
+  than force / kp (6 mm at 60 N), the servo saturates and squeezes with exactly that force. The
+  closing command ends at width 0, so an object narrower than force / kp gets kp x its width
+  instead (e.g. 50 N on a 5 mm blade at 60 N set). ncd_bench.robot sets the force from the
+  config.
 -->
 <mujoco model="robotiq_2f85">
   <compiler angle="radian" autolimits="true"/>

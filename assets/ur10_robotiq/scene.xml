@@ -4,8 +4,8 @@
   this spec with mujoco.MjSpec, so the robot and object files stay independent.
 
   Physics options (why each):
-  - timestep 2 ms: stable for 5000 N/m finger servos and stiff pad contacts, fast enough
-    (about 4,000 steps/s with an arm and five decomposed objects on 2 cores).
+  - timestep 2 ms: stable for the 10000 N/m finger servo and stiff pad contacts, fast enough
+    (3,000-4,600 steps/s with an arm and five decomposed objects on 2 cores, by contact count).
   - implicitfast: integrates joint damping and actuator velocity terms implicitly, so the
     high-gain position servos of the arm stay stable at this timestep.
   - cone elliptic + impratio 10: elliptic friction cones model Coulomb friction faithfully; a high
