@@ -285,7 +285,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="real_robot_table")
     p.add_argument("--scenes", type=_count, default=5)
     p.add_argument("--out", type=_out_dir, default=None, help="also write figures.json here")
+    _verbose_anywhere(sub)
     return parser
+
+
+def _verbose_anywhere(sub: argparse._SubParsersAction) -> None:
+    """``-v`` after the command too (``ncd-bench bench ... -v``). SUPPRESS: a subcommand that
+    is not given ``-v`` leaves the main parser's value alone."""
+    for command in sub.choices.values():
+        command.add_argument(
+            "-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="debug logging"
+        )
+        for action in command._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                _verbose_anywhere(action)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -139,3 +139,13 @@ def test_an_unusable_baseline_fails_before_the_run(
     assert main(argv) == 2
     assert "policies" in capsys.readouterr().err
     assert not (out / "results.jsonl").exists()  # nothing ran
+
+
+def test_verbose_flag_works_before_and_after_the_command() -> None:
+    from ncd_bench.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["-v", "tasks"]).verbose
+    assert parser.parse_args(["tasks", "-v"]).verbose
+    assert parser.parse_args(["assets", "list", "--verbose"]).verbose
+    assert not parser.parse_args(["tasks"]).verbose
