@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ncd_bench import metrics
-from ncd_bench.config import TaskConfig, load_task
+from ncd_bench.config import TaskConfig, differing_keys, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome, execute_grasp
 from ncd_bench.grasp import GraspBatch
@@ -308,14 +308,6 @@ def run_identity(task: TaskConfig, object_set: str) -> dict[str, Any]:
     return data
 
 
-def _differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
-    """Dotted keys where two JSON values differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        keys = sorted(set(a) | set(b))
-        return [d for k in keys for d in _differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")]
-    return [] if a == b else [prefix.rstrip(".") or "(value)"]
-
-
 def _check_run_manifest(
     out: Path,
     task: TaskConfig,
@@ -334,7 +326,7 @@ def _check_run_manifest(
     stored: dict[str, Any] = {}
     if resume and path.is_file():
         stored = json.loads(path.read_text())
-        differ = _differing_keys(stored["task"], task_id)
+        differ = differing_keys(stored["task"], task_id)
         if differ:
             raise NcdBenchError(
                 f"{out} holds results of another task config ({', '.join(differ[:6])} differ); "
@@ -345,7 +337,7 @@ def _check_run_manifest(
             if old is not None and old != ident:
                 raise NcdBenchError(
                     f"{out}: policy '{name}' is not the one that wrote its results "
-                    f"({', '.join(_differing_keys(old, ident)[:6])} differ; other weights or "
+                    f"({', '.join(differing_keys(old, ident)[:6])} differ; other weights or "
                     "settings): use another --out, or delete the folder"
                 )
     elif resume and (out / "results.jsonl").exists():

@@ -12,8 +12,9 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from ncd_bench.camera import RENDER_BACKENDS
 from ncd_bench.exceptions import NcdBenchError
@@ -37,22 +38,6 @@ def _add_asset_workers_arg(p: argparse.ArgumentParser) -> None:
 # --- argument types: bad values fail in argparse, with the flag's name (exit status 2) ---------
 
 
-def _count(text: str) -> int:
-    """An integer >= 1."""
-    value = _integer(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _natural(text: str) -> int:
-    """An integer >= 0."""
-    value = _integer(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
 def _integer(text: str) -> int:
     try:
         return int(text)
@@ -60,34 +45,37 @@ def _integer(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
 
 
-def _nonnegative(text: str) -> float:
-    """A finite float >= 0."""
+def _number(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
     return value
 
 
-def _positive(text: str) -> float:
-    """A finite float > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
+def _bounded(
+    parse: Callable[[str], Any], low: float, *, strict: bool = False, high: float | None = None
+) -> Callable[[str], Any]:
+    """An argparse type: ``parse``, then ``low <= value`` (``<`` when ``strict``) ``<= high``."""
+
+    def check(text: str) -> Any:
+        value = parse(text)
+        if value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low}, got {text}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be within [{low}, {high}], got {text}")
+        return value
+
+    return check
 
 
-def _fraction(text: str) -> float:
-    """A float in [0, 1]."""
-    value = _nonnegative(text)
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"must be within [0, 1], got {text}")
-    return value
+_count = _bounded(_integer, 1)
+_natural = _bounded(_integer, 0)
+_nonnegative = _bounded(_number, 0.0)
+_positive = _bounded(_number, 0.0, strict=True)
+_fraction = _bounded(_number, 0.0, high=1.0)
 
 
 def _out_dir(text: str) -> Path:

@@ -313,6 +313,14 @@ def _check(ok: bool, where: str, message: str) -> None:
         raise ConfigError(f"{where}: {message}")
 
 
+def differing_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two plain-data values differ (for "... differ" error messages)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        keys = sorted(set(a) | set(b))
+        return [d for k in keys for d in differing_keys(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [prefix.rstrip(".") or "(value)"]
+
+
 def plain_data(obj: Any) -> Any:
     """Nested dicts/lists/tuples as plain JSON/YAML data (tuples become lists)."""
     if isinstance(obj, dict):

@@ -34,7 +34,7 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from ncd_bench.config import ConfigError, from_dict, plain_data
+from ncd_bench.config import ConfigError, differing_keys, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.models.evaluate import binary_metrics
@@ -365,7 +365,7 @@ def train(
             raise NcdBenchError(f"{ckpt} is a checkpoint of another model config; use a new out")
         stored = state.get("run")  # absent in checkpoints written before it was recorded
         if stored is not None and stored != run_id:
-            differ = sorted(k for k in set(stored) | set(run_id) if stored.get(k) != run_id.get(k))
+            differ = differing_keys(stored, run_id)
             raise NcdBenchError(
                 f"{ckpt} is a checkpoint of another training config ({', '.join(differ)} "
                 "differ; only epochs and max_minutes may change on resume); use a new out"
