@@ -32,6 +32,7 @@ import numpy as np
 from ncd_bench import kinematics
 from ncd_bench.config import RobotConfig
 from ncd_bench.exceptions import AssetError, SimulationError
+from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.paths import project_data_dir
 
 #: The robot's MJCF files.
@@ -54,6 +55,8 @@ ROBOT_CONAFFINITY = 3
 #: the ``mujoco-menagerie`` registry, and the names used from its ``2f85.xml``.
 MENAGERIE_ROBOT = "robotiq_2f85"
 MENAGERIE_ENTRY = "2f85"
+#: How far below force / kp the squeeze command goes [m] (margin over the servo's damping term).
+SQUEEZE_MARGIN = 0.005
 #: One actuator drives both 4-bar linkages: ctrl 0 (open) ... 255 (closed), no width tendon.
 MENAGERIE_ACTUATOR = "fingers_actuator"
 #: Each pad is two boxes; the first of each pair is the fingertip half.
@@ -123,7 +126,11 @@ def attach_robot(scene: mujoco.MjSpec, cfg: RobotConfig) -> None:
     if cfg.gripper != "ncd":
         raise AssetError(f"robot.gripper '{cfg.gripper}' is not one of: ncd, menagerie")
     gripper = mujoco.MjSpec.from_file(str(GRIPPER_XML))
-    gripper.actuator("fingers").forcerange = [-cfg.grip_force, cfg.grip_force]
+    fingers = gripper.actuator("fingers")
+    fingers.forcerange = [-cfg.grip_force, cfg.grip_force]
+    # The squeeze command (Robot.squeeze_ctrl) is a width below 0 by more than force / kp, so the
+    # servo saturates at the grip force on any object, even one thinner than force / kp.
+    fingers.ctrlrange = [-(cfg.grip_force / fingers.gainprm[0] + SQUEEZE_MARGIN), MAX_WIDTH]
     # Payload compensation: the UR controller is told the gripper's mass, as on the real robot.
     for body in gripper.bodies:
         body.gravcomp = 1.0
@@ -505,6 +512,18 @@ class Robot:
         # The gap shrinks as ctrl grows; np.interp wants increasing x (and clamps outside).
         return float(np.interp(width, self.width_table[::-1, 1], self.width_table[::-1, 0]))
 
+    @property
+    def squeeze_ctrl(self) -> float:
+        """The gripper control that squeezes with the full grip force whatever the object's width.
+
+        ncd: the bottom of the actuator's control range, a width below 0 by more than force / kp
+        (:func:`attach_robot`); ending the close at width 0 instead would give only kp x width on an
+        object thinner than force / kp (6 mm at 60 N). menagerie: fully closed (255).
+        """
+        if self.width_table is None:
+            return float(self.model.actuator_ctrlrange[self.gripper_actuator][0])
+        return float(self.width_table[-1, 0])
+
     def command_gripper(self, data: mujoco.MjData, width: float) -> None:
         """Servo the fingers towards ``width`` [m] (what ``data.ctrl[gripper_actuator] = width``
         means for our gripper, for either gripper)."""
@@ -705,11 +724,11 @@ def close_gripper(
 ) -> float:
     """Close the fingers at ``speed`` [m/s] until they stall on an object or meet; returns the width.
 
-    The width target ramps down at the closing speed; once the fingers stop moving it jumps to 0,
-    so the servo saturates and squeezes with the configured grip force (the actuator's force limit;
-    Menagerie's gripper: its own fixed limit, see :func:`attach_robot`). On an object narrower
-    than grip force / kp (6 mm at 60 N) the servo's pull, kp x width, stays below the limit. Widths go through
-    :meth:`Robot.command_gripper`, so this works for either gripper.
+    The width target ramps down at the closing speed; once the fingers stop moving it jumps to
+    :attr:`Robot.squeeze_ctrl`, so the servo saturates and squeezes with the configured grip force
+    (the actuator's force limit; Menagerie's gripper: its own fixed limit, see
+    :func:`attach_robot`), on thin objects too. Widths go through :meth:`Robot.command_gripper`,
+    so this works for either gripper.
     """
     model = robot.model
     dt = model.opt.timestep
@@ -727,7 +746,7 @@ def close_gripper(
             break
         if target == 0.0 and not moving:
             break
-    robot.command_gripper(data, 0.0)
+    data.ctrl[robot.gripper_actuator] = robot.squeeze_ctrl
     step(model, data, int(0.15 / dt), callback)
     return robot.gripper_width(data)
 

@@ -150,6 +150,21 @@ def test_gripper_closes_on_5cm_box_and_lifts_it_20cm_without_slip(grip_force: fl
     assert np.linalg.norm(T_tcp_box1 - T_tcp_box0) < 1e-3  # less than 1 mm slip in the fingers
 
 
+@pytest.mark.parametrize("grip_force", [60.0, 235.0])
+def test_gripper_squeezes_a_4mm_object_with_the_full_grip_force(grip_force: float) -> None:
+    """Thinner than force / kp (6 mm at 60 N): the squeeze still reaches the set force."""
+    model, data, robot = box_world(half=0.002, mass=0.01, cfg=RobotConfig(grip_force=grip_force))
+    tip = np.array([0.0, 0.0, 0.002])  # fingertips level with the middle of the 4 mm cube
+    pre = tip + np.array([0.0, 0.0, gripper.PREGRASP_DISTANCE])
+    robot_lib.move_joints(robot, data, robot.ik(data, top_down_pose(pre), robot_lib.HOME_Q))
+    robot_lib.follow_joint_path(
+        robot, data, top_down_line(robot, data, pre, tip, robot.arm_q(data)), duration=1.0
+    )
+    width = robot_lib.close_gripper(robot, data, speed=0.1)
+    assert abs(data.actuator_force[robot.gripper_actuator]) == pytest.approx(grip_force, rel=0.02)
+    assert 0.002 < width < 0.0045  # on the cube (soft pad contacts give a little)
+
+
 def test_gripper_neutral_api_for_our_gripper() -> None:
     """What consumers use instead of our gripper's names: for ``ncd`` it is exactly those names."""
     model, data, robot = box_world(pos=(0.3, 0.3, 0.025))

@@ -16,9 +16,9 @@
   Actuation: one position actuator on the tendon "width" (the gap between the pads, in metres).
   Its force limit is the grip force: when a commanded width is smaller than the object by more
   than force / kp (6 mm at 60 N), the servo saturates and squeezes with exactly that force. The
-  closing command ends at width 0, so an object narrower than force / kp gets kp x its width
-  instead (e.g. 50 N on a 5 mm blade at 60 N set). ncd_bench.robot sets the force from the
-  config.
+  squeeze command is a width below 0 by more than force / kp (ctrlrange's lower end), so objects
+  thinner than that get the full force too. ncd_bench.robot sets the force from the config and
+  the control range from the force.
 -->
 <mujoco model="robotiq_2f85">
   <compiler angle="radian" autolimits="true"/>
@@ -91,7 +91,8 @@
   </equality>
 
   <actuator>
-    <!-- kp in N/m of gap error; forcerange (the grip force) is set by ncd_bench.robot. -->
+    <!-- kp in N/m of gap error; forcerange (the grip force) and the bottom of ctrlrange (the
+         squeeze command) are set by ncd_bench.robot. -->
     <position name="fingers" tendon="width" kp="10000" dampratio="1" ctrlrange="0 0.085"
               forcerange="-60 60"/>
   </actuator>
