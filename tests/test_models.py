@@ -330,6 +330,28 @@ def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
         load_model(tmp_path / "missing.pt")
 
 
+def test_smaller_heads_round_trip_and_defaults_keep_the_shipped_hashes(tmp_path: Path) -> None:
+    """The later size options: a smaller head saves and loads with its own hash; at the
+    defaults they are left out, so the shipped files' stored hashes are today's config hashes."""
+    small = replace(ModelConfig(), detector=DetectorConfig(local_hidden=32, op_hidden=128))
+    assert config_hash(small) != config_hash(ModelConfig())
+    model = NCDGraspNet(small)
+    assert model.heads.local_mlp[0].out_features == 32
+    assert model.heads.op_head[0].out_features == 128
+    save_model(tmp_path / "small.pt", model)
+    loaded, _ = load_model(tmp_path / "small.pt", expected=small)
+    assert loaded.cfg == small
+    light = replace(small, light_decoder=True)
+    assert config_hash(light) != config_hash(small)
+    voxels = torch.rand(1, 8, *GridSpec().shape)
+    shapes = [f.shape for f in NCDGraspNet(small).backbone(voxels)]
+    assert [f.shape for f in NCDGraspNet(light).backbone(voxels)] == shapes
+    for name in ("ncd_procedural.pt", "ncd_procedural_body.pt"):
+        path = Path(__file__).parents[1] / "ncd_bench" / "models" / "weights" / name
+        blob = torch.load(path, weights_only=True)
+        assert config_hash(load_model(path)[0].cfg) == blob["config_hash"]
+
+
 def _grouped_points(sampling: str) -> torch.Tensor:
     """Grasp-frame points a cylinder at the centre of a dense 20 x 20 cm plate groups."""
     xs = torch.linspace(-0.1, 0.1, 101)

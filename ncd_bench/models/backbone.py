@@ -140,6 +140,9 @@ class VoxelUNet(nn.Module):
         fine_channels: Channels of the 1 cm stem (the ``fine`` field).
         channels: Channels of the 2, 4 and 8 cm levels.
         out_channels: Channels of the ``coarse`` field (the decoder output at 2 cm).
+        light_decoder: Each decoder level first mixes the upsampled and the skip features down
+            to its output channels with a 1x1x1 convolution, then runs its 3x3x3 block on those
+            (instead of the 3x3x3 block over the concatenation): 0.7 of the U-Net's 1.8 GMAC.
     """
 
     def __init__(
@@ -147,6 +150,7 @@ class VoxelUNet(nn.Module):
         fine_channels: int = 16,
         channels: tuple[int, int, int] = (32, 64, 96),
         out_channels: int = 32,
+        light_decoder: bool = False,
     ) -> None:
         super().__init__()
         c1, c2, c3 = channels
@@ -162,8 +166,14 @@ class VoxelUNet(nn.Module):
         self.down1 = nn.Sequential(_down(fine_channels, c1), _block(c1, c1))  # 2 cm
         self.down2 = nn.Sequential(_down(c1, c2), _block(c2, c2))  # 4 cm
         self.down3 = nn.Sequential(_down(c2, c3), _block(c3, c3))  # 8 cm
-        self.up2 = _block(c3 + c2, c2)
-        self.up1 = _block(c2 + c1, out_channels)
+        if light_decoder:
+            self.up2 = nn.Sequential(Conv3d(c3 + c2, c2, 1, bias=False), _block(c2, c2))
+            self.up1 = nn.Sequential(
+                Conv3d(c2 + c1, out_channels, 1, bias=False), _block(out_channels, out_channels)
+            )
+        else:
+            self.up2 = _block(c3 + c2, c2)
+            self.up1 = _block(c2 + c1, out_channels)
 
     def forward(self, voxels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, 8, X, Y, Z)`` -> ``fine (B, Cf, X, Y, Z)``, ``coarse (B, Co, X/2, Y/2, Z/2)``."""

@@ -69,6 +69,8 @@ class DetectorConfig:
             angles; each pass gives the angle's 4 depths. False: one pass over the
             ``phi = 0`` frame gives all 12 x 4 bins (the first weights, format 1).
         local_channels: Channels of the cylinder PointNet's output.
+        local_hidden: Channels of the cylinder PointNet's first layer.
+        op_hidden: Width of the operation head's two hidden layers.
     """
 
     # the labels' grid (one source: LabelConfig)
@@ -82,6 +84,8 @@ class DetectorConfig:
     cylinder_sampling: str = "uniform"
     angle_frames: bool = True
     local_channels: int = 128
+    local_hidden: int = 64
+    op_hidden: int = 256
 
     def __post_init__(self) -> None:
         if self.cylinder_sampling not in CYLINDER_SAMPLING:
@@ -138,12 +142,13 @@ class GraspHeads(nn.Module):
         self.point_mlp = mlp((field_channels + 4, c, c), last_relu=True)
         self.point_head = mlp((c, 32, 2))  # objectness logit, graspness
         self.view_head = mlp((c, 128, cfg.num_views))
-        self.local_mlp = mlp((6, 64, cfg.local_channels), last_relu=True)
+        self.local_mlp = mlp((6, cfg.local_hidden, cfg.local_channels), last_relu=True)
+        hidden = (cfg.op_hidden, cfg.op_hidden)
         if cfg.angle_frames:
             # + the world's up axis in the angle's frame: the table's side of the gripper
-            self.op_head = mlp((cfg.local_channels + c + 3, 256, 256, 3 * len(cfg.depths)))
+            self.op_head = mlp((cfg.local_channels + c + 3, *hidden, 3 * len(cfg.depths)))
         else:
-            self.op_head = mlp((cfg.local_channels + c, 256, 256, 3 * cfg.num_bins))
+            self.op_head = mlp((cfg.local_channels + c, *hidden, 3 * cfg.num_bins))
         views = torch.as_tensor(fibonacci_views(cfg.num_views), dtype=torch.float32)
         self.register_buffer("views", views, persistent=False)
         self.register_buffer(

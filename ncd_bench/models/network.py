@@ -55,6 +55,9 @@ WEIGHTS_FORMAT = 2
 #: What files from before those detector keys existed did (format 1: nearest-point grouping,
 #: one operation-head pass for all angles); a stored config without a key gets its value here.
 _LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
+#: Detector sizes added later: left out of a config's dict (and hash) at these values, the ones
+#: every file from before them has (so those files keep their hashes and load as trained).
+_LATER_DETECTOR_DEFAULTS = {"local_hidden": 64, "op_hidden": 256}
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,8 @@ class ModelConfig:
         fine_channels: Channels of the backbone's 1 cm field.
         channels: Channels of its 2, 4 and 8 cm levels.
         coarse_channels: Channels of its 2 cm output field.
+        light_decoder: The backbone's decoder mixes each skip connection with a 1x1x1
+            convolution before its 3x3x3 block (:class:`~ncd_bench.models.backbone.VoxelUNet`).
         detector: Sizes of the grasp heads.
         ncd_frequencies: Positional-encoding frequencies of the NCD (paper: 8).
         ncd_hidden: Hidden layers of the NCD decoder (paper: 360, 512, 512, 256).
@@ -125,6 +130,7 @@ class ModelConfig:
     fine_channels: int = 16
     channels: tuple[int, int, int] = (32, 64, 96)
     coarse_channels: int = 32
+    light_decoder: bool = False
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     ncd_frequencies: int = 8
     ncd_hidden: tuple[int, ...] = (360, 512, 512, 256)
@@ -137,11 +143,16 @@ class ModelConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (lists for tuples). ``ncd_region`` is left out at its default, so the hash
-        of a paper-GSR config is the one it had before the option existed."""
+        """Plain data (lists for tuples). Options added after weights were shipped are left out
+        at their defaults, so a config's hash is the one it had before the option existed."""
         data = json.loads(json.dumps(dataclasses.asdict(self)))
         if data["ncd_region"] == "gsr":
             del data["ncd_region"]
+        if not data["light_decoder"]:
+            del data["light_decoder"]
+        for key, default in _LATER_DETECTOR_DEFAULTS.items():
+            if data["detector"][key] == default:
+                del data["detector"][key]
         return data
 
     @classmethod
@@ -190,7 +201,9 @@ class NCDGraspNet(nn.Module):
     def __init__(self, cfg: ModelConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or ModelConfig()
-        self.backbone = VoxelUNet(cfg.fine_channels, cfg.channels, cfg.coarse_channels)
+        self.backbone = VoxelUNet(
+            cfg.fine_channels, cfg.channels, cfg.coarse_channels, cfg.light_decoder
+        )
         field_channels = cfg.fine_channels + cfg.coarse_channels
         self.heads = GraspHeads(cfg.detector, cfg.grid, field_channels)
         self.ncd = NeuralCollisionDetector(
@@ -433,7 +446,8 @@ def load_model(
             f"{path}: config hash {blob.get('config_hash')} does not match its config ({got})"
         )
     # Keys an older file lacks take the value that file was trained with, not today's default.
-    stored = {**stored, "detector": {**_LEGACY_DETECTOR, **stored["detector"]}}
+    legacy = {**_LEGACY_DETECTOR, **_LATER_DETECTOR_DEFAULTS}
+    stored = {**stored, "detector": {**legacy, **stored["detector"]}}
     cfg = ModelConfig.from_dict(stored)
     got = config_hash(cfg)
     if expected is not None and config_hash(expected) != got:
