@@ -137,6 +137,7 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
                 **result.to_dict(),
                 "gsr_collision": gsr_collision,
                 "grasped_name": names.get(result.grasped_object or ""),
+                "target_name": names.get(result.target_object or ""),
                 "capture_s": round(t1 - t0, 4),
                 "plan_s": round(t2 - t1, 4),
                 "execute_s": round(t3 - t2, 4),
@@ -398,9 +399,12 @@ def build_report(
         per_object: dict[str, list[int]] = {}
         for r in rs:
             outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
-            if r.get("grasped_name"):
-                stats = per_object.setdefault(r["grasped_name"], [0, 0])
-                stats[0] += int(r["success"])
+            # The object the grasp aimed at, so that attempts that closed on nothing count
+            # too (records from before target_name: the object held, if any).
+            aimed = r.get("target_name", r.get("grasped_name"))
+            if aimed:
+                stats = per_object.setdefault(aimed, [0, 0])
+                stats[0] += int(r["success"] and r.get("grasped_name") == aimed)
                 stats[1] += 1
         summary.update(
             outcomes=outcomes,

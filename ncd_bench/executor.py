@@ -125,6 +125,7 @@ class AttemptResult:
 
     outcome: GraspOutcome
     grasped_object: str | None = None
+    target_object: str | None = None  # the body the grasp aimed at (:func:`intended_target`)
     collisions: list[CollisionEvent] = field(default_factory=list)
     lifted_height: float = 0.0
     sim_time: float = 0.0
@@ -145,6 +146,7 @@ class AttemptResult:
             "outcome": self.outcome.value,
             "reason": self.outcome.reason,  # type: ignore[attr-defined]
             "grasped_object": self.grasped_object,
+            "target_object": self.target_object,
             "collided": self.collided,
             "collisions": len(self.collisions),
             "collision_events": [c.to_dict() for c in self.collisions],
@@ -319,6 +321,7 @@ def execute_grasp(
         return AttemptResult(
             outcome=outcome,
             grasped_object=grasped,
+            target_object=None if target_guess is None else scene.model.body(target_guess).name,
             collisions=list(monitor.events.values()),
             lifted_height=lifted,
             sim_time=float(data.time - t0),

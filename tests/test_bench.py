@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from ncd_bench.bench import check_regression, run_benchmark, run_identity
+from ncd_bench.bench import build_report, check_regression, run_benchmark, run_identity
 from ncd_bench.cli import main
 from ncd_bench.config import load_task
 from ncd_bench.exceptions import NcdBenchError
@@ -61,6 +61,22 @@ def test_run_writes_results_report_and_plots(reference_run: Path) -> None:
     assert "| antipodal |" in md and "paper" in md and "procedural" in md
     assert (reference_run / "rates.png").stat().st_size > 0
     assert (reference_run / "scenes.png").stat().st_size > 0
+
+
+def test_per_object_success_counts_the_attempts_aimed_at_each_object(reference_run: Path) -> None:
+    records = _results(reference_run)
+    assert all(r["target_name"] for r in records if r["grasp"] is not None)
+    base = {k: v for k, v in records[0].items() if k not in ("target_name", "grasped_name")}
+    aimed = [
+        {**base, "success": False, "outcome": "empty", "target_name": "mug", "grasped_name": None},
+        {**base, "success": True, "outcome": "success", "target_name": "mug", "grasped_name": "mug"},
+        # lifted another object than the one aimed at: an attempt on the mug, no mug success
+        {**base, "success": True, "outcome": "success", "target_name": "mug", "grasped_name": "cup"},
+    ]
+    stats = build_report(load_task("smoke"), aimed, ["antipodal"], "procedural")
+    assert stats["policies"]["antipodal"]["per_object_success"] == {
+        "mug": {"successes": 1, "attempts": 3}
+    }
 
 
 def test_same_task_and_seed_give_the_same_results(reference_run: Path, tmp_path: Path) -> None:
