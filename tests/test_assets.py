@@ -200,6 +200,22 @@ def test_a_cut_mesh_file_is_a_cache_miss_and_is_rebuilt(tmp_path: Path) -> None:
     assert meta.stat().st_mode & 0o777 == 0o666 & ~umask
 
 
+def test_an_entry_without_recorded_sizes_is_checked_once_then_gets_them(tmp_path: Path) -> None:
+    """Entries written before sizes were recorded: read once, then recorded; a cut one is a miss."""
+    (a,) = load_object_set("procedural", names=["box_small"], cache=tmp_path, progress=False)
+    entry, meta = a.visual_mesh.parent, a.visual_mesh.parent / "asset.json"
+    data = json.loads(meta.read_text())
+    sizes = data.pop("file_sizes")
+    meta.write_text(json.dumps(data))
+    assert read_entry(entry) is not None
+    assert json.loads(meta.read_text())["file_sizes"] == sizes
+    meta.write_text(json.dumps(data))
+    hull = a.hulls[0]
+    text = hull.read_bytes()
+    hull.write_bytes(text[: len(text) // 2])  # cut: the hull is no longer closed
+    assert read_entry(entry) is None
+
+
 def test_an_unwritable_cache_is_one_clear_error(tmp_path: Path) -> None:
     cache = tmp_path / "a_file"
     cache.write_text("")

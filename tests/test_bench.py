@@ -69,9 +69,21 @@ def test_per_object_success_counts_the_attempts_aimed_at_each_object(reference_r
     base = {k: v for k, v in records[0].items() if k not in ("target_name", "grasped_name")}
     aimed = [
         {**base, "success": False, "outcome": "empty", "target_name": "mug", "grasped_name": None},
-        {**base, "success": True, "outcome": "success", "target_name": "mug", "grasped_name": "mug"},
+        {
+            **base,
+            "success": True,
+            "outcome": "success",
+            "target_name": "mug",
+            "grasped_name": "mug",
+        },
         # lifted another object than the one aimed at: an attempt on the mug, no mug success
-        {**base, "success": True, "outcome": "success", "target_name": "mug", "grasped_name": "cup"},
+        {
+            **base,
+            "success": True,
+            "outcome": "success",
+            "target_name": "mug",
+            "grasped_name": "cup",
+        },
     ]
     stats = build_report(load_task("smoke"), aimed, ["antipodal"], "procedural")
     assert stats["policies"]["antipodal"]["per_object_success"] == {

@@ -119,15 +119,41 @@ def read_entry(path: Path) -> ObjectAsset | None:
     # Someone may have deleted or cut files by hand: treat a partial entry as a miss.
     if not asset.visual_mesh.is_file() or not all(p.is_file() for p in asset.hulls):
         return None
-    sizes = data.get(FILE_SIZES)  # absent in entries written before sizes were recorded
-    if isinstance(sizes, dict):
-        for name, size in sizes.items():
-            try:
-                if (Path(path) / name).stat().st_size != size:
-                    return None
-            except OSError:
+    sizes = data.get(FILE_SIZES)
+    if not isinstance(sizes, dict):  # an entry from before sizes were recorded
+        return asset if _check_and_record_sizes(Path(path), data, asset) else None
+    for name, size in sizes.items():
+        try:
+            if (Path(path) / name).stat().st_size != size:
                 return None
+        except OSError:
+            return None
     return asset
+
+
+def _check_and_record_sizes(path: Path, data: dict[str, Any], asset: ObjectAsset) -> bool:
+    """Check an entry without recorded sizes by reading its meshes, once; then record them.
+
+    A hull cut short is no longer closed, and a cut visual mesh ends mid-line. If the entry
+    passes, its sizes go into ``asset.json`` (where the cache is writable), so later reads
+    take the quick size check.
+    """
+    import trimesh
+
+    files = [asset.visual_mesh, *asset.hulls]
+    try:
+        if not asset.visual_mesh.read_bytes().endswith(b"\n"):
+            return False
+        for f in files:
+            mesh = trimesh.load(f, force="mesh", process=False)
+            if len(mesh.faces) < 4 or (f != asset.visual_mesh and not mesh.is_watertight):
+                return False
+    except Exception:  # noqa: BLE001 (whatever a damaged file makes the reader raise: a miss)
+        return False
+    sizes = {str(f.relative_to(path)): f.stat().st_size for f in files}
+    with contextlib.suppress(OSError):  # a read-only cache: check again next time
+        write_json_atomic(path / ASSET_JSON, {**data, FILE_SIZES: sizes})
+    return True
 
 
 def read_entry_info(path: Path) -> dict[str, Any]:
