@@ -238,6 +238,9 @@ def test_repair_of_holes_and_units() -> None:
     huge = trimesh.creation.box(extents=(5000.0, 5000.0, 5000.0))  # 5 m even as millimetres
     with pytest.raises(AssetError, match="even read as millimetres"):
         prepare_mesh(huge.vertices, huge.faces, label="huge")
+    # an explicit scale is taken as given: no second conversion to millimetres
+    with pytest.raises(AssetError, match="at scale=0.01"):
+        prepare_mesh(big.vertices, big.faces, scale=0.01, label="cm")
     # a flat sheet modelled with both sides: nothing left once the duplicates go
     quad = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], dtype=float)
     faces = np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]])

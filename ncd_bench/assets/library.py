@@ -322,7 +322,8 @@ def import_meshes(
 
     For any collection without a mass table (e.g. the Dex-Net adversarial objects): the mass is
     ``density`` [kg/m^3] times the repaired mesh's volume; ``scale`` converts file units to metres
-    (meshes over 2 m are assumed to be millimetres anyway). Object names are the file paths
+    (at the default 1, meshes over 2 m are read as millimetres; another scale is taken as
+    given, and a mesh still over 2 m is an error). Object names are the file paths
     relative to ``src_dir`` without suffix, with '/' replaced by '_'.
     """
     validate_name(set_name, "object set")

@@ -372,6 +372,12 @@ def prepare_mesh(
     size = float(np.ptp(vertices[used], axis=0).max())
     if not math.isfinite(size) or size <= 0.0:
         raise AssetError(f"{label}: degenerate mesh (zero size)")
+    if size > _MAX_SIZE_M and float(scale) != 1.0:
+        # A scale was given: take it as meant, do not second-guess the units.
+        raise AssetError(
+            f"{label}: largest side is {size:.3g} m at scale={scale:g}; not a graspable object "
+            "(check the scale)"
+        )
     if size > _MAX_SIZE_M:
         # A household object over 2 m is almost certainly in millimetres (common for CAD/STL).
         log.warning(
