@@ -26,28 +26,42 @@ from ncd_bench.datagen import load_shard
 from ncd_bench.models.detector import DetectorConfig
 from ncd_bench.models.network import InferenceConfig, ModelConfig, NCDGraspNet
 
-_SMALL_HEADS = DetectorConfig(local_hidden=32, local_channels=64, op_hidden=128)
+#: The sizes of the weights shipped so far (spelt out: the defaults may move on).
+_SHIPPED = ModelConfig(
+    detector=DetectorConfig(local_hidden=64, local_channels=128, op_hidden=256),
+    light_decoder=False,
+)
+_SMALL_HEADS = dataclasses.replace(
+    _SHIPPED.detector, local_hidden=32, local_channels=64, op_hidden=128
+)
 
 #: name -> (what it changes, the config)
 VARIANTS: dict[str, tuple[str, ModelConfig]] = {
-    "shipped": ("the shipped weights' sizes", ModelConfig()),
+    "shipped": ("the shipped weights' sizes", _SHIPPED),
     "op128": (
         "operation head hidden 256 -> 128",
-        ModelConfig(detector=DetectorConfig(op_hidden=128)),
+        dataclasses.replace(
+            _SHIPPED, detector=dataclasses.replace(_SHIPPED.detector, op_hidden=128)
+        ),
     ),
     "small-heads": (
         "cylinder PointNet 6-64-128 -> 6-32-64, operation head hidden 128",
-        ModelConfig(detector=_SMALL_HEADS),
+        dataclasses.replace(_SHIPPED, detector=_SMALL_HEADS),
     ),
-    "light-decoder": ("the U-Net's light decoder", ModelConfig(light_decoder=True)),
+    "light-decoder": (
+        "the U-Net's light decoder",
+        dataclasses.replace(_SHIPPED, light_decoder=True),
+    ),
     "small-light": (
         "small-heads + light-decoder",
-        ModelConfig(detector=_SMALL_HEADS, light_decoder=True),
+        dataclasses.replace(_SHIPPED, detector=_SMALL_HEADS, light_decoder=True),
     ),
     "small-light-k32": (
         "small-light, 32 grouped points per cylinder",
-        ModelConfig(
-            detector=dataclasses.replace(_SMALL_HEADS, cylinder_samples=32), light_decoder=True
+        dataclasses.replace(
+            _SHIPPED,
+            detector=dataclasses.replace(_SMALL_HEADS, cylinder_samples=32),
+            light_decoder=True,
         ),
     ),
 }

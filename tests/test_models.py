@@ -333,15 +333,15 @@ def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
 def test_smaller_heads_round_trip_and_defaults_keep_the_shipped_hashes(tmp_path: Path) -> None:
     """The later size options: a smaller head saves and loads with its own hash; at the
     defaults they are left out, so the shipped files' stored hashes are today's config hashes."""
-    small = replace(ModelConfig(), detector=DetectorConfig(local_hidden=32, op_hidden=128))
+    small = replace(ModelConfig(), detector=DetectorConfig(local_hidden=16, op_hidden=96))
     assert config_hash(small) != config_hash(ModelConfig())
     model = NCDGraspNet(small)
-    assert model.heads.local_mlp[0].out_features == 32
-    assert model.heads.op_head[0].out_features == 128
+    assert model.heads.local_mlp[0].out_features == 16
+    assert model.heads.op_head[0].out_features == 96
     save_model(tmp_path / "small.pt", model)
     loaded, _ = load_model(tmp_path / "small.pt", expected=small)
     assert loaded.cfg == small
-    light = replace(small, light_decoder=True)
+    light = replace(small, light_decoder=not small.light_decoder)
     assert config_hash(light) != config_hash(small)
     voxels = torch.rand(1, 8, *GridSpec().shape)
     shapes = [f.shape for f in NCDGraspNet(small).backbone(voxels)]
