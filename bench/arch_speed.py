@@ -7,10 +7,14 @@ policies. Random weights would pick few seeds, so every point counts as a candid
 NCD on 1,024 candidates, like the shipped weights on a cluttered scene. Variants run in turn,
 scene by scene, so a change of the host's speed hits them all alike; medians per stage.
 
+With ``--train`` it times one training step instead (eq. 16's loss on a shard, its backward
+pass and an Adam step, the work of one scene in ``ncd-bench train``), the cost that sets the
+training time.
+
 Usage::
 
     .venv/bin/python bench/arch_speed.py [--data data/train_scenes-test-seen] [--scenes 8]
-        [--repeats 3] [--threads 2] [--variants shipped small ...]
+        [--repeats 3] [--threads 2] [--variants shipped small ...] [--train]
 """
 
 from __future__ import annotations
@@ -18,13 +22,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
+import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ncd_bench.datagen import load_shard
 from ncd_bench.models.detector import DetectorConfig
+from ncd_bench.models.losses import LossConfig, scene_loss
 from ncd_bench.models.network import InferenceConfig, ModelConfig, NCDGraspNet
+from ncd_bench.models.targets import SceneTargets
 
 #: The sizes of the weights shipped so far (spelt out: the defaults may move on).
 _SHIPPED = ModelConfig(
@@ -77,6 +85,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--train", action="store_true", help="time training steps instead")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     shards = sorted(args.data.glob("scene_*.npz"))[: args.scenes]
@@ -86,6 +95,9 @@ def main() -> None:
     for name in args.variants:
         torch.manual_seed(0)
         models[name] = NCDGraspNet(VARIANTS[name][1]).eval()
+    if args.train:
+        _time_training(models, shards, args.repeats, args.threads)
+        return
     times: dict[str, dict[str, list[float]]] = {n: {} for n in models}
     for path in shards:
         arrays = load_shard(path)
@@ -102,6 +114,34 @@ def main() -> None:
     for name in models:
         cells = [f"{statistics.median(times[name][s]):.1f}" for s in stages]
         print(f"| {name} | {VARIANTS[name][0]} | {params[name]:,} | " + " | ".join(cells) + " |")
+
+
+def _time_training(
+    models: dict[str, NCDGraspNet], shards: list[Path], repeats: int, threads: int
+) -> None:
+    """Median seconds of one training step per variant (variants in turn, scene by scene)."""
+    loss_cfg = LossConfig()
+    optims = {n: torch.optim.Adam(m.parameters(), lr=1e-4) for n, m in models.items()}
+    times: dict[str, list[float]] = {n: [] for n in models}
+    for path in shards:
+        arrays = load_shard(path)
+        for name, model in models.items():
+            targets = SceneTargets(arrays, model.cfg.detector)
+            model.train()
+            for r in range(repeats):
+                t0 = time.perf_counter()
+                loss = scene_loss(model, arrays, targets, loss_cfg, np.random.default_rng(r))
+                optims[name].zero_grad()
+                loss["total"].backward()
+                optims[name].step()
+                times[name].append(time.perf_counter() - t0)
+    print(f"torch threads {threads}; {len(shards)} scenes x {repeats}; seconds per training step\n")
+    print("| variant | what changes | median s / step | vs first |")
+    print("|---|---|---|---|")
+    first = statistics.median(next(iter(times.values())))
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        print(f"| {name} | {VARIANTS[name][0]} | {med:.2f} | {med / first:.2f} |")
 
 
 if __name__ == "__main__":
