@@ -142,7 +142,7 @@ class VoxelUNet(nn.Module):
         out_channels: Channels of the ``coarse`` field (the decoder output at 2 cm).
         light_decoder: Each decoder level first mixes the upsampled and the skip features down
             to its output channels with a 1x1x1 convolution, then runs its 3x3x3 block on those
-            (instead of the 3x3x3 block over the concatenation): 0.7 of the U-Net's 1.8 GMAC.
+            (instead of the 3x3x3 block over the concatenation): about 1.15 of the U-Net's 1.8 GMAC.
     """
 
     def __init__(

@@ -58,6 +58,8 @@ _LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
 #: Detector sizes added later: left out of a config's dict (and hash) at these values, the ones
 #: every file from before them has (so those files keep their hashes and load as trained).
 _LATER_DETECTOR_DEFAULTS = {"local_hidden": 64, "op_hidden": 256}
+#: The same for the model's own options.
+_LATER_MODEL_DEFAULTS = {"light_decoder": False}
 
 
 @dataclass(frozen=True)
@@ -148,8 +150,9 @@ class ModelConfig:
         data = json.loads(json.dumps(dataclasses.asdict(self)))
         if data["ncd_region"] == "gsr":
             del data["ncd_region"]
-        if not data["light_decoder"]:
-            del data["light_decoder"]
+        for key, default in _LATER_MODEL_DEFAULTS.items():
+            if data[key] == default:
+                del data[key]
         for key, default in _LATER_DETECTOR_DEFAULTS.items():
             if data["detector"][key] == default:
                 del data["detector"][key]
@@ -447,7 +450,7 @@ def load_model(
         )
     # Keys an older file lacks take the value that file was trained with, not today's default.
     legacy = {**_LEGACY_DETECTOR, **_LATER_DETECTOR_DEFAULTS}
-    stored = {**stored, "detector": {**legacy, **stored["detector"]}}
+    stored = {**_LATER_MODEL_DEFAULTS, **stored, "detector": {**legacy, **stored["detector"]}}
     cfg = ModelConfig.from_dict(stored)
     got = config_hash(cfg)
     if expected is not None and config_hash(expected) != got:
