@@ -1,9 +1,11 @@
-"""Which scenes start with an object inside the robot (a known placement weakness).
+"""Which scenes would start with an object inside the robot or another object.
 
-``pile`` stacks the drops in a column above the region with no height cap, so a tall column can
-reach the gripper at its home pose. This prints, per seed, the placement attempts whose initial
-poses touch a robot body, and which accepted scenes started that way (the scene then settles
-like any other, but it began with an interpenetration).
+``pile`` stacks its drops in a column above the region with no height cap, so a tall column can
+reach the gripper at its home pose. ``placement.redraw_start_contacts`` (on by default) redraws
+such placements. This prints, per seed, the placement attempts that start with a penetrating
+contact (robot or object-object, contact distance < 0), with the check off and with it on, and
+which accepted scenes start so with the check off (tasks/train_scenes.yaml keeps it off so that
+the shipped weights' data is regenerated bit for bit).
 
 Usage::
 
@@ -13,10 +15,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import ncd_bench.scene as scene_lib
 from ncd_bench.config import load_task
-from ncd_bench.robot import Robot
 
 
 def main() -> None:
@@ -27,30 +29,35 @@ def main() -> None:
     task = load_task(args.task)
     pool = scene_lib.load_task_assets(task)
     place = scene_lib._place_objects
-    touched: list[bool] = []
+    inside: list[bool] = []
 
-    def spy(model, data, chosen, body_ids, task, rng):  # the placement, then a contact check
-        place(model, data, chosen, body_ids, task, rng)
-        robot, objects = set(Robot.from_model(model).robot_bodies), set(body_ids)
-        pairs = {
-            (int(model.geom_bodyid[c.geom1]), int(model.geom_bodyid[c.geom2]))
-            for c in data.contact[: data.ncon]
-        }
-        touched.append(any((a in robot) != (b in robot) and {a, b} & objects for a, b in pairs))
+    def spy(model, data, chosen, body_ids, task, rng):  # the placement, then the contact check
+        found = place(model, data, chosen, body_ids, task, rng)
+        inside.append(found and scene_lib._starts_inside_something(model, data, body_ids))
+        return found
 
     scene_lib._place_objects = spy
-    accepted = []
-    for seed in range(*args.seeds):
-        touched.clear()
-        scene_lib.generate_scene(task, seed, pool)
-        if any(touched):
-            print(f"seed {seed}: attempts touching the robot {touched} (the last is the scene)")
-        if touched and touched[-1]:
-            accepted.append(seed)
     n = args.seeds[1] - args.seeds[0]
-    print(
-        f"\n{args.task}: {len(accepted)} of {n} scenes start with an object touching the robot: {accepted}"
-    )
+    for redraw in (False, True):
+        run = dataclasses.replace(
+            task, placement=dataclasses.replace(task.placement, redraw_start_contacts=redraw)
+        )
+        accepted, redrawn = [], 0
+        for seed in range(*args.seeds):
+            inside.clear()
+            scene_lib.generate_scene(run, seed, pool)
+            redrawn += sum(inside) if redraw else 0
+            if not redraw and any(inside):
+                print(
+                    f"seed {seed}: attempts starting inside something {inside} (the last is the scene)"
+                )
+            if inside and inside[-1]:
+                accepted.append(seed)
+        print(
+            f"{args.task}, redraw_start_contacts={redraw}: {len(accepted)} of {n} scenes start "
+            f"with an object inside something: {accepted}"
+            + (f"; {redrawn} placements redrawn" if redraw else "")
+        )
 
 
 if __name__ == "__main__":

@@ -66,6 +66,13 @@ class PlacementConfig:
             (angular speeds below ``10 x`` this in rad/s).
         max_settle_time: Simulated seconds to wait for settling before resampling.
         max_attempts: Scene resamples before giving up.
+        redraw_start_contacts: Redraw a placement whose objects start inside the robot or
+            inside each other (a penetrating contact before the first step). ``pile`` stacks
+            its drops in an uncapped column that can reach the gripper at its home pose.
+        settle_check_time: Once the speeds say settled, a copy of the scene is simulated this
+            long [s]; if an object moves more than ``settle_drift`` in it (a slow roll),
+            settling goes on from the copy. 0 turns the check off.
+        settle_drift: Largest object displacement [m] allowed during ``settle_check_time``.
     """
 
     mode: Literal["pile", "packed"] = "pile"
@@ -74,6 +81,9 @@ class PlacementConfig:
     settle_speed: float = 0.005
     max_settle_time: float = 4.0
     max_attempts: int = 10
+    redraw_start_contacts: bool = True
+    settle_check_time: float = 1.0
+    settle_drift: float = 0.002
 
     def __post_init__(self) -> None:
         (x0, y0), (x1, y1) = self.region
@@ -82,6 +92,8 @@ class PlacementConfig:
         _check(self.max_settle_time > 0, "placement.max_settle_time", "must be > 0")
         _check(self.drop_height >= 0, "placement.drop_height", "must be >= 0")
         _check(self.max_attempts >= 1, "placement.max_attempts", "must be >= 1")
+        _check(self.settle_check_time >= 0, "placement.settle_check_time", "must be >= 0")
+        _check(self.settle_drift > 0, "placement.settle_drift", "must be > 0")
 
 
 @dataclass(frozen=True)

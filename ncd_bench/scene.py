@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull, QhullError
 
 from ncd_bench import assets as asset_lib
 from ncd_bench.camera import CameraIntrinsics, apply_intrinsics, intrinsics_preset
@@ -300,6 +302,7 @@ def generate_scene(
         )
     rng = np.random.default_rng(seed)
     placement = task.placement
+    rejected: Counter[str] = Counter()  # why each redrawn placement was rejected
     for attempt in range(placement.max_attempts):
         chosen_idx = rng.choice(len(pool), size=count, replace=False)
         chosen = [pool[i] for i in sorted(chosen_idx)]
@@ -308,12 +311,22 @@ def generate_scene(
         robot = Robot.from_model(model)
         robot.set_configuration(data, HOME_Q, width=MAX_WIDTH)
         body_ids = [model.body(f"object_{i}").id for i in range(count)]
-        _place_objects(model, data, chosen, body_ids, task, rng)
+        if not _place_objects(model, data, chosen, body_ids, task, rng):
+            rejected["no free spot for a packed object"] += 1
+            continue
+        if placement.redraw_start_contacts and _starts_inside_something(model, data, body_ids):
+            rejected["an object started inside the robot or another object"] += 1
+            continue
         try:
             settled_at = _settle(model, data, body_ids, task)
         except SimulationError:  # a rare blow-up while dropping: resample like any bad scene
+            rejected["the simulation blew up"] += 1
             continue
-        if settled_at is None or not _all_in_workspace(data, body_ids, task.camera.workspace):
+        if settled_at is None:
+            rejected["objects did not settle"] += 1
+            continue
+        if not _all_in_workspace(data, body_ids, task.camera.workspace):
+            rejected["an object left the table or the workspace"] += 1
             continue
         objects = [
             PlacedObject(
@@ -339,9 +352,10 @@ def generate_scene(
             settle_time=settled_at,
             resamples=attempt,
         )
+    reasons = "; ".join(f"{why}: {n}" for why, n in rejected.most_common())
     raise SceneGenerationError(
         f"task '{task.name}', seed {seed}: no valid scene in {placement.max_attempts} attempts "
-        "(objects left the table or did not settle); widen placement.region or raise max_settle_time"
+        f"({reasons}); widen placement.region, lower objects.count or raise max_settle_time"
     )
 
 
@@ -368,11 +382,12 @@ def _place_objects(
     body_ids: Sequence[int],
     task: TaskConfig,
     rng: np.random.Generator,
-) -> None:
+) -> bool:
+    """Set each object's initial pose; False when ``packed`` finds no free spot for one."""
     placement = task.placement
     (x0, y0), (x1, y1) = placement.region
     stack_z = placement.drop_height
-    placed_xy: list[tuple[np.ndarray, float]] = []
+    placed: list[np.ndarray] = []  # packed: the outlines already on the table
     for asset, bid in zip(objects, body_ids):
         verts = _hull_vertices(asset)
         if placement.mode == "pile":
@@ -382,27 +397,80 @@ def _place_objects(
             # Stack the drops vertically so no two objects start interpenetrating.
             z = stack_z - v[:, 2].min()
             stack_z = z + v[:, 2].max() + 0.01
-        else:  # packed: upright, random yaw, non-overlapping footprints
+        else:  # packed: upright, random yaw, footprints apart by _PACKED_GAP
             yaw = rng.uniform(-math.pi, math.pi)
             quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
             v = _rotate(quat, verts)
-            radius = float(np.max(np.linalg.norm(v[:, :2], axis=1)))
-            for _ in range(200):
+            outline = _footprint(v[:, :2])
+            for _ in range(_PACKED_SPOT_DRAWS):
                 xy = rng.uniform([x0, y0], [x1, y1])
-                if all(np.linalg.norm(xy - c) > radius + r + 0.005 for c, r in placed_xy):
+                if all(_apart(outline + xy, other, _PACKED_GAP) for other in placed):
                     break
-            placed_xy.append((xy, radius))
+            else:
+                return False
+            placed.append(outline + xy)
             z = 0.001 - v[:, 2].min()
         adr = model.jnt_qposadr[model.body_jntadr[bid]]
         data.qpos[adr : adr + 3] = [xy[0], xy[1], z]
         data.qpos[adr + 3 : adr + 7] = quat
     mujoco.mj_forward(model, data)
+    return True
+
+
+#: ``packed``: random spots tried per object, and the least gap between two footprints [m].
+_PACKED_SPOT_DRAWS = 200
+_PACKED_GAP = 0.005
+
+
+def _footprint(xy: np.ndarray) -> np.ndarray:
+    """The convex outline (counter-clockwise corners) of points projected on the table."""
+    try:
+        return xy[ConvexHull(xy).vertices]
+    except QhullError:  # a degenerate (flat or needle) projection: its bounding box
+        (ax, ay), (bx, by) = xy.min(axis=0), xy.max(axis=0)
+        return np.array([[ax, ay], [bx, ay], [bx, by], [ax, by]])
+
+
+def _apart(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
+    """Two convex outlines are more than ``gap`` apart along some edge normal (separating axes)."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        length = np.linalg.norm(normals, axis=1)
+        normals = normals[length > 1e-12] / length[length > 1e-12, None]
+        pa, pb = a @ normals.T, b @ normals.T  # projections, (corners, axes)
+        if np.any(
+            (pb.min(axis=0) - pa.max(axis=0) > gap) | (pa.min(axis=0) - pb.max(axis=0) > gap)
+        ):
+            return True
+    return False
+
+
+def _starts_inside_something(
+    model: mujoco.MjModel, data: mujoco.MjData, body_ids: Sequence[int]
+) -> bool:
+    """An object penetrates the robot or another object at its initial pose (after mj_forward).
+
+    Contacts with the table are left out: ``packed`` stands objects 1 mm above it, and a hull
+    touching it is harmless.
+    """
+    objects = set(body_ids)
+    for c in data.contact[: data.ncon]:
+        a, b = int(model.geom_bodyid[c.geom1]), int(model.geom_bodyid[c.geom2])
+        if c.dist < 0 and (a in objects or b in objects) and a != 0 and b != 0:
+            return True
+    return False
 
 
 def _settle(
     model: mujoco.MjModel, data: mujoco.MjData, body_ids: Sequence[int], task: TaskConfig
 ) -> float | None:
-    """Step until every object is at rest; returns the simulated time it took, None on timeout."""
+    """Step until every object is at rest; returns the simulated time it took, None on timeout.
+
+    "At rest" is first judged by speeds, then (``placement.settle_check_time`` > 0) confirmed on
+    a copy simulated further: an object that creeps or rolls slowly passes the speed test and
+    moves later. A scene that does not drift keeps its state bit for bit.
+    """
     placement = task.placement
     dofs = np.concatenate(
         [model.jnt_dofadr[model.body_jntadr[b]] + np.arange(6) for b in body_ids]
@@ -421,10 +489,30 @@ def _settle(
         if lin < placement.settle_speed and ang < 10 * placement.settle_speed:
             calm_steps += check_every
             if calm_steps >= need_calm:
-                return float(data.time - t0)
+                ahead = _simulated_ahead(model, data, placement.settle_check_time)
+                if _drift(data, ahead, body_ids) <= placement.settle_drift:
+                    return float(data.time - t0)
+                mujoco.mj_copyData(data, model, ahead)  # it moved: settle on from there
+                calm_steps = 0
         else:
             calm_steps = 0
     return None
+
+
+def _simulated_ahead(model: mujoco.MjModel, data: mujoco.MjData, duration: float) -> mujoco.MjData:
+    """A copy of ``data`` simulated ``duration`` seconds further (``data`` is left as it is)."""
+    ahead = mujoco.MjData(model)
+    mujoco.mj_copyData(ahead, model, data)
+    for _ in range(int(round(duration / model.opt.timestep))):
+        mujoco.mj_step(model, ahead)
+    check_state(ahead)
+    return ahead
+
+
+def _drift(before: mujoco.MjData, after: mujoco.MjData, body_ids: Sequence[int]) -> float:
+    """The largest displacement of an object's centre between two states [m]."""
+    ids = list(body_ids)
+    return float(np.linalg.norm(after.xpos[ids] - before.xpos[ids], axis=1).max())
 
 
 def _all_in_workspace(

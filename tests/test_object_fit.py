@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -79,12 +80,16 @@ def test_bad_input_is_a_clear_error(tmp_path: Path, kwargs: dict, message: str) 
 
 def test_benchmark_and_training_piles_share_placement_robot_and_camera() -> None:
     # The training scenes and the YCB variant must look like the benchmark's; only the object
-    # pool differs.
+    # pool differs, and the training piles keep the two placement checks that came after the
+    # shipped weights' data off (they do not change a pile's look, only which piles are kept).
     bench, train = load_task("real_robot_table"), load_task("train_scenes")
     ycb = load_task("real_robot_table_ycb")
+    legacy = {"redraw_start_contacts": False, "settle_check_time": 0.0}
+    assert train.placement == dataclasses.replace(bench.placement, **legacy)
     for section in ("placement", "robot", "camera"):
-        assert getattr(bench, section) == getattr(train, section), section
         assert getattr(bench, section) == getattr(ycb, section), section
+    for section in ("robot", "camera"):
+        assert getattr(bench, section) == getattr(train, section), section
     assert bench.protocol == ycb.protocol
     assert ycb.objects.set == "ycb" and set(ycb.objects.novel) == set(ycb.objects.names or ())
     assert bench.objects.set == "procedural" and train.objects.names is None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,11 +11,12 @@ import numpy as np
 import pytest
 import trimesh
 
+import ncd_bench.scene as scene_lib
 from ncd_bench import assets
 from ncd_bench.cli import main
 from ncd_bench.config import TASKS_DIR, load_task
 from ncd_bench.perception import Camera
-from ncd_bench.scene import generate_scene
+from ncd_bench.scene import SceneGenerationError, generate_scene
 
 
 @pytest.fixture(scope="module")
@@ -45,10 +47,13 @@ def test_every_task_builds_a_settled_scene_that_runs_without_warnings(name: str,
     speeds = [np.linalg.norm(data.qvel[d : d + 3]) for d in dofs]
     assert max(speeds) < task.placement.settle_speed
     start = data.xpos[scene.object_body_ids].copy()
-    mujoco.mj_step(model, data, int(1.0 / model.opt.timestep))
+    check = task.placement.settle_check_time
+    mujoco.mj_step(model, data, int(round(max(check, 1.0) / model.opt.timestep)))
     assert all(w.number == 0 for w in data.warning)
-    # Settled objects stay put while the robot holds its pose.
-    assert np.abs(data.xpos[scene.object_body_ids] - start).max() < 0.01
+    # Settled objects stay put while the robot holds its pose: within the settle check's drift
+    # over the checked time (the same simulation the check ran), within 1 cm where it is off.
+    drift = np.linalg.norm(data.xpos[scene.object_body_ids] - start, axis=1).max()
+    assert drift <= (task.placement.settle_drift if check >= 1.0 else 0.01)
     for o in scene.objects:
         assert abs(o.pos[0]) < 0.4 and abs(o.pos[1]) < 0.5 and o.pos[2] > 0
 
@@ -166,3 +171,75 @@ def test_auto_uses_ycb_only_with_a_scene_worth_of_it(monkeypatch: pytest.MonkeyP
         sets = {"procedural": ["x"], **({"ycb": [f"y{i}" for i in range(n)]} if n else {})}
         monkeypatch.setattr(asset_lib, "available_object_sets", lambda sets=sets: sets)
         assert resolve_object_set(task) == want, n
+
+
+def _with_placement(task, **changes):
+    return dataclasses.replace(task, placement=dataclasses.replace(task.placement, **changes))
+
+
+def test_settle_check_catches_a_slow_roll() -> None:
+    """Real-robot table seed 6: an object passes the speed test, then rolls 15 mm."""
+    task = load_task("real_robot_table")
+    pool = scene_lib.load_task_assets(task)
+    drifts = {}
+    for check in (0.0, 1.0):
+        scene = generate_scene(_with_placement(task, settle_check_time=check), 6, pool)
+        ids = scene.object_body_ids
+        start = scene.data.xpos[ids].copy()
+        mujoco.mj_step(scene.model, scene.data, int(round(1.0 / scene.model.opt.timestep)))
+        drifts[check] = np.linalg.norm(scene.data.xpos[ids] - start, axis=1).max()
+    assert drifts[0.0] > 0.01
+    assert drifts[1.0] <= task.placement.settle_drift
+
+
+def test_a_pile_that_starts_inside_the_gripper_is_redrawn(monkeypatch) -> None:
+    """Real-robot table seed 20: the drop column reaches the gripper at its home pose."""
+    task = load_task("real_robot_table")
+    pool = scene_lib.load_task_assets(task)
+    place, inside = scene_lib._place_objects, []
+
+    def spy(model, data, chosen, body_ids, task, rng):
+        found = place(model, data, chosen, body_ids, task, rng)
+        inside.append(scene_lib._starts_inside_something(model, data, body_ids))
+        return found
+
+    monkeypatch.setattr(scene_lib, "_place_objects", spy)
+    legacy = generate_scene(_with_placement(task, redraw_start_contacts=False), 20, pool)
+    assert inside == [True] and legacy.resamples == 0
+    inside.clear()
+    scene = generate_scene(task, 20, pool)
+    assert inside[0] and not inside[-1]
+    assert scene.resamples == len(inside) - 1 >= 1
+
+
+def test_packed_outlines_are_tested_by_separating_axes() -> None:
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert scene_lib._apart(square, square + [1.02, 0.0], 0.01)
+    assert not scene_lib._apart(square, square + [1.005, 0.0], 0.01)
+    assert not scene_lib._apart(square, square + [0.5, 0.5], 0.0)
+    # Two long thin bars side by side: their bounding circles overlap, the bars do not.
+    bar = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 0.02], [0.0, 0.02]])
+    assert scene_lib._apart(bar, bar + [0.0, 0.03], 0.005)
+    # A diamond next to a square's corner: apart only along the diamond's own edge normal.
+    diamond = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]) * 0.5 + [1.6, 1.6]
+    assert scene_lib._apart(square, diamond, 0.01)
+    # A flat projection (all points on a line) falls back to its bounding box.
+    flat = scene_lib._footprint(np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]]))
+    assert flat.shape == (4, 2) and np.ptp(flat[:, 0]) == pytest.approx(0.2)
+
+
+def test_packed_placements_never_overlap(pool) -> None:
+    task = load_task("packed")
+    for seed in range(5):  # five draws of fresh spots for each scene's objects
+        scene = generate_scene(task, seed, pool)
+        model, data = scene.model, mujoco.MjData(scene.model)
+        rng = np.random.default_rng(seed)
+        ids = scene.object_body_ids
+        assert scene_lib._place_objects(model, data, scene.assets, ids, task, rng)
+        assert not scene_lib._starts_inside_something(model, data, ids)
+
+
+def test_no_valid_scene_names_the_reasons(pool) -> None:
+    task = _with_placement(load_task("packed"), region=((0.0, 0.0), (0.04, 0.04)), max_attempts=2)
+    with pytest.raises(SceneGenerationError, match="no free spot for a packed object: 2"):
+        generate_scene(task, 0, pool)
