@@ -53,6 +53,13 @@ class ObjectsConfig:
         _check(self.count >= 1, "objects.count", "must be >= 1")
 
 
+#: Placement checks added after the first datasets, with the value that reproduces data written
+#: before them: a manifest without the key was written so, and the data fingerprint leaves the key
+#: out at this value (with ``settle_drift`` while the settle check is off), so such data keep
+#: their fingerprint (:func:`ncd_bench.datagen.fingerprint`).
+PLACEMENT_ADDED_LATER: dict[str, Any] = {"redraw_start_contacts": False, "settle_check_time": 0.0}
+
+
 @dataclass(frozen=True)
 class PlacementConfig:
     """How objects are placed on the table.

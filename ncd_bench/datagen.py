@@ -118,7 +118,13 @@ from torch.utils.data import Dataset
 from ncd_bench.assets import ObjectAsset, available_object_sets
 from ncd_bench.assets.pipeline import file_sha256
 from ncd_bench.collision import grasp_collisions, grown_gsr
-from ncd_bench.config import TaskConfig, from_dict, load_task, plain_data
+from ncd_bench.config import (
+    PLACEMENT_ADDED_LATER,
+    TaskConfig,
+    from_dict,
+    load_task,
+    plain_data,
+)
 from ncd_bench.exceptions import (
     NcdBenchError,
     SimulationError,
@@ -1124,6 +1130,9 @@ def _shard_recipe(folder: Path) -> tuple[TaskConfig, DatagenConfig, dict[int, di
     if not path.is_file():
         raise NcdBenchError(f"{folder}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
     manifest = json.loads(path.read_text())
+    placement = manifest["task"].setdefault("placement", {})
+    for key, legacy in PLACEMENT_ADDED_LATER.items():  # written before these checks existed
+        placement.setdefault(key, legacy)
     task = from_dict(TaskConfig, manifest["task"])
     cfg = from_dict(DatagenConfig, manifest["config"])
     if fingerprint(task, cfg) != manifest["fingerprint"]:
@@ -1185,12 +1194,20 @@ def fingerprint(task: TaskConfig, cfg: DatagenConfig) -> str:
     """Hash of everything the data depend on (task, config, layout version).
 
     The task's name, description and benchmark protocol (scene count, attempts) do not change
-    the data and are left out; the protocol's seed does.
+    the data and are left out; the protocol's seed does. Placement checks added later are left
+    out at the values that reproduce earlier data (:data:`~ncd_bench.config.PLACEMENT_ADDED_LATER`),
+    so those data keep their fingerprint.
     """
     data_task = task.to_dict()
     for key in ("name", "description"):
         data_task.pop(key, None)
     data_task["protocol"] = {"seed": task.protocol.seed}
+    placement = data_task["placement"]
+    for key, legacy in PLACEMENT_ADDED_LATER.items():
+        if placement[key] == legacy:
+            del placement[key]
+    if "settle_check_time" not in placement:
+        del placement["settle_drift"]
     blob = json.dumps(
         {"format": FORMAT_VERSION, "task": data_task, "config": cfg.to_dict()}, sort_keys=True
     )

@@ -15,7 +15,7 @@ import trimesh
 from conftest import light_datagen_config
 
 from ncd_bench.collision import grasp_collides
-from ncd_bench.config import TaskConfig, load_task
+from ncd_bench.config import PLACEMENT_ADDED_LATER, TaskConfig, from_dict, load_task
 from ncd_bench.datagen import (
     MANIFEST_NAME,
     SEED_OFFSET,
@@ -23,6 +23,8 @@ from ncd_bench.datagen import (
     DatagenConfig,
     GraspSceneDataset,
     _ExactCollider,
+    _shard_recipe,
+    fingerprint,
     generate_dataset,
     label_grasp_points,
     load_shard,
@@ -328,3 +330,24 @@ def test_a_misspelt_novel_object_is_refused(task: TaskConfig) -> None:
     typo = task.replace(objects=replace(task.objects, novel=("marker", "ball_tenis")))
     with pytest.raises(UnknownObjectError, match="ball_tenis"):
         training_pool(typo)
+
+
+def test_placement_checks_added_later_keep_earlier_data_as_they_were(
+    dataset: Path, task: TaskConfig, tmp_path: Path
+) -> None:
+    # The shipped weights' data (tasks/train_scenes.yaml keeps the checks off) keep the
+    # fingerprint they had before the checks existed (docs/datagen.md).
+    assert fingerprint(load_task("train_scenes"), DatagenConfig()) == "d2b051a743207cd7"
+    on = task.replace(placement=replace(task.placement, redraw_start_contacts=True))
+    off = task.replace(placement=replace(task.placement, **PLACEMENT_ADDED_LATER))
+    assert fingerprint(on, CFG) != fingerprint(off, CFG)
+    # A manifest written before them has no such keys: its scenes are rebuilt with them off.
+    manifest = json.loads((dataset / MANIFEST_NAME).read_text())
+    stored = from_dict(TaskConfig, manifest["task"])
+    off = stored.replace(placement=replace(stored.placement, **PLACEMENT_ADDED_LATER))
+    for key in (*PLACEMENT_ADDED_LATER, "settle_drift"):
+        del manifest["task"]["placement"][key]
+    manifest["fingerprint"] = fingerprint(off, from_dict(DatagenConfig, manifest["config"]))
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(manifest))
+    rebuilt, _, _ = _shard_recipe(tmp_path)
+    assert rebuilt.placement == off.placement
