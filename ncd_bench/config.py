@@ -53,10 +53,11 @@ class ObjectsConfig:
         _check(self.count >= 1, "objects.count", "must be >= 1")
 
 
-#: Placement checks added after the first datasets, with the value that reproduces data written
-#: before them: a manifest without the key was written so, and the data fingerprint leaves the key
-#: out at this value (with ``settle_drift`` while the settle check is off), so such data keep
-#: their fingerprint (:func:`ncd_bench.datagen.fingerprint`).
+#: Placement checks added after the first datasets, with the value that reproduces ``pile`` data
+#: written before them: a manifest without the key was written so, and the data fingerprint leaves
+#: the key out at this value (with ``settle_drift`` while the settle check is off), so such data
+#: keep their fingerprint (:func:`ncd_bench.datagen.fingerprint`). ``packed`` spots changed at
+#: the same time (convex outlines), so ``packed`` data of before get another fingerprint.
 PLACEMENT_ADDED_LATER: dict[str, Any] = {"redraw_start_contacts": False, "settle_check_time": 0.0}
 
 
@@ -71,14 +72,17 @@ class PlacementConfig:
         drop_height: Height of the lowest point of a dropped object above the pile [m].
         settle_speed: Objects count as settled when every linear speed is below this [m/s]
             (angular speeds below ``10 x`` this in rad/s).
-        max_settle_time: Simulated seconds to wait for settling before resampling.
-        max_attempts: Scene resamples before giving up.
+        max_settle_time: Simulated seconds to wait for settling before resampling (failed
+            settle checks included).
+        max_attempts: Placements drawn before giving up (each rejected one counts: a start
+            inside something, no free ``packed`` spot, no settling, an object off the table).
         redraw_start_contacts: Redraw a placement whose objects start inside the robot or
             inside each other (a penetrating contact before the first step). ``pile`` stacks
             its drops in an uncapped column that can reach the gripper at its home pose.
         settle_check_time: Once the speeds say settled, a copy of the scene is simulated this
             long [s]; if an object moves more than ``settle_drift`` in it (a slow roll),
-            settling goes on from the copy. 0 turns the check off.
+            settling goes on from the copy. 0 turns the check off; any other value is run
+            for at least one physics step.
         settle_drift: Largest object displacement [m] allowed during ``settle_check_time``.
     """
 

@@ -1195,8 +1195,9 @@ def fingerprint(task: TaskConfig, cfg: DatagenConfig) -> str:
 
     The task's name, description and benchmark protocol (scene count, attempts) do not change
     the data and are left out; the protocol's seed does. Placement checks added later are left
-    out at the values that reproduce earlier data (:data:`~ncd_bench.config.PLACEMENT_ADDED_LATER`),
-    so those data keep their fingerprint.
+    out at the values that reproduce earlier ``pile`` data
+    (:data:`~ncd_bench.config.PLACEMENT_ADDED_LATER`), so those data keep their fingerprint;
+    ``packed`` data name their spot test, so earlier ``packed`` data must be regenerated.
     """
     data_task = task.to_dict()
     for key in ("name", "description"):
@@ -1208,6 +1209,8 @@ def fingerprint(task: TaskConfig, cfg: DatagenConfig) -> str:
             del placement[key]
     if "settle_check_time" not in placement:
         del placement["settle_drift"]
+    if placement["mode"] == "packed":  # spots by convex outlines since the checks came
+        placement["packed_spots"] = "convex outlines"
     blob = json.dumps(
         {"format": FORMAT_VERSION, "task": data_task, "config": cfg.to_dict()}, sort_keys=True
     )

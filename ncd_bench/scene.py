@@ -49,7 +49,12 @@ PARKING_X, PARKING_Y, PARKING_STEP, PARKING_Z = 1.5, 1.5, 0.3, -0.55
 
 
 class SceneGenerationError(NcdBenchError):
-    """No valid scene could be sampled (objects kept leaving the table or never settled)."""
+    """No valid scene could be sampled in ``placement.max_attempts`` draws.
+
+    A draw is rejected when an object starts inside the robot or another object, when
+    ``packed`` finds no free spot, when the simulation blows up, when the objects do not settle,
+    or when one leaves the table or the camera workspace; the message counts each reason.
+    """
 
 
 @dataclass(frozen=True)
@@ -451,13 +456,14 @@ def _starts_inside_something(
 ) -> bool:
     """An object penetrates the robot or another object at its initial pose (after mj_forward).
 
-    Contacts with the table are left out: ``packed`` stands objects 1 mm above it, and a hull
-    touching it is harmless.
+    Only contacts between an object and the robot or another object count: the table's are
+    left out (``packed`` stands objects 1 mm above it, and a hull touching it is harmless).
     """
     objects = set(body_ids)
+    others = objects | Robot.from_model(model).robot_bodies
     for c in data.contact[: data.ncon]:
         a, b = int(model.geom_bodyid[c.geom1]), int(model.geom_bodyid[c.geom2])
-        if c.dist < 0 and (a in objects or b in objects) and a != 0 and b != 0:
+        if c.dist < 0 and ((a in objects and b in others) or (b in objects and a in others)):
             return True
     return False
 
@@ -469,7 +475,8 @@ def _settle(
 
     "At rest" is first judged by speeds, then (``placement.settle_check_time`` > 0) confirmed on
     a copy simulated further: an object that creeps or rolls slowly passes the speed test and
-    moves later. A scene that does not drift keeps its state bit for bit.
+    moves later. A scene that does not drift keeps its state bit for bit. The simulated time of
+    a failed check counts towards ``placement.max_settle_time`` (settling went on from it).
     """
     placement = task.placement
     dofs = np.concatenate(
@@ -489,6 +496,8 @@ def _settle(
         if lin < placement.settle_speed and ang < 10 * placement.settle_speed:
             calm_steps += check_every
             if calm_steps >= need_calm:
+                if placement.settle_check_time == 0:
+                    return float(data.time - t0)
                 ahead = _simulated_ahead(model, data, placement.settle_check_time)
                 if _drift(data, ahead, body_ids) <= placement.settle_drift:
                     return float(data.time - t0)
@@ -503,14 +512,17 @@ def _simulated_ahead(model: mujoco.MjModel, data: mujoco.MjData, duration: float
     """A copy of ``data`` simulated ``duration`` seconds further (``data`` is left as it is)."""
     ahead = mujoco.MjData(model)
     mujoco.mj_copyData(ahead, model, data)
-    for _ in range(int(round(duration / model.opt.timestep))):
+    for _ in range(max(math.ceil(duration / model.opt.timestep - 1e-9), 1)):
         mujoco.mj_step(model, ahead)
     check_state(ahead)
     return ahead
 
 
 def _drift(before: mujoco.MjData, after: mujoco.MjData, body_ids: Sequence[int]) -> float:
-    """The largest displacement of an object's centre between two states [m]."""
+    """The largest displacement of an object's centre between two states [m].
+
+    Translation only: a slow turn in place (a mug's handle swinging round) is not caught.
+    """
     ids = list(body_ids)
     return float(np.linalg.norm(after.xpos[ids] - before.xpos[ids], axis=1).max())
 

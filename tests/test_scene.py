@@ -15,7 +15,9 @@ import ncd_bench.scene as scene_lib
 from ncd_bench import assets
 from ncd_bench.cli import main
 from ncd_bench.config import TASKS_DIR, load_task
+from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.perception import Camera
+from ncd_bench.robot import HOME_Q
 from ncd_bench.scene import SceneGenerationError, generate_scene
 
 
@@ -233,6 +235,7 @@ def test_packed_placements_never_overlap(pool) -> None:
     for seed in range(5):  # five draws of fresh spots for each scene's objects
         scene = generate_scene(task, seed, pool)
         model, data = scene.model, mujoco.MjData(scene.model)
+        scene.robot.set_configuration(data, HOME_Q, width=MAX_WIDTH)  # as generate_scene does
         rng = np.random.default_rng(seed)
         ids = scene.object_body_ids
         assert scene_lib._place_objects(model, data, scene.assets, ids, task, rng)
