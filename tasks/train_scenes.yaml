@@ -18,7 +18,7 @@ placement:
   mode: pile
   region: [[-0.12, -0.12], [0.12, 0.12]]
   # The shipped weights' data was generated before these two checks existed; they stay off here
-  # so that `make train` regenerates that data bit for bit (fingerprint in the README). They
+  # so that `make train` regenerates that data bit for bit (fingerprint in docs/datagen.md). They
   # matter for executing grasps, not for labels: a training scene's cloud and its labels are
   # both taken from the same settled state, and no grasp is executed on it.
   redraw_start_contacts: false
