@@ -35,11 +35,11 @@ bench: $(STAMP)
 		--out $(BENCH_OUT) --workers $(BENCH_WORKERS) --resume
 
 # Regenerates the shipped weights from scratch: training data of tasks/train_scenes.yaml (the
-# real-robot table's piles over the whole object set, its non-novel objects only), then three
-# training stages, each starting from the one before; the third also learns from the detector's
-# own candidates, mined with the second stage's weights. Then the `ncd-body` weights: a fourth
-# stage from the third, its NCD trained on the GSR and the palm housing, on candidates mined
-# with the third stage's weights (resumable: rerun after a crash).
+# real-robot table's piles over the whole object set, its non-novel objects only), then two
+# training stages, the second starting from the first. The detector's own candidates are mined
+# with the second stage's weights (labelled for the GSR and the palm housing), and two third
+# stages start from stage 2 and learn from them: the paper-GSR `ncd` weights and the `ncd-body`
+# weights, whose NCD also learned the housing (resumable: rerun after a crash).
 TRAIN_SCENES ?= 160
 TRAIN_DATA ?= data/train_scenes
 WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
@@ -48,12 +48,11 @@ train: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data $(abspath $(TRAIN_DATA)) --resume
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage2.yaml --data $(abspath $(TRAIN_DATA)) --resume
-	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2
+	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage2/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined --workers 2 --housing
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_stage3.yaml --data $(abspath $(TRAIN_DATA)) \
 		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(WEIGHTS)
-	$(VENV)/bin/ncd-bench mine --weights runs/ncd_stage3/model.pt --data $(TRAIN_DATA) --out $(TRAIN_DATA)-mined3 --workers 2 --housing
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data $(abspath $(TRAIN_DATA)) \
-		--candidates $(abspath $(TRAIN_DATA))-mined3 --resume --install $(BODY_WEIGHTS)
+		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(BODY_WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12

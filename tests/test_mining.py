@@ -27,6 +27,7 @@ from ncd_bench.models.train import TrainConfig, load_train_config, train
 
 NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
 MINING = MiningConfig(draws=1, views_per_seed=1, bins_per_view=2, housing=True)
+BODY_STAGE_CONFIG = Path(__file__).parents[1] / "tasks" / "train" / "ncd_body.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -183,9 +184,10 @@ def test_mining_labels_the_housing_of_candidates_and_of_the_shard_pairs(
 def test_a_body_stage_starts_from_a_gsr_model_and_trains_on_housing_labels(
     dataset: Path, mined: Path, weights: Path, tmp_path: Path
 ) -> None:
-    run = _train_tiny_stage(
-        tmp_path, dataset, mined, init=str(weights), model={"ncd_region": "body"}
-    )
+    # The model section of make train's body stage: the shipped weights' sizes, the body region.
+    model_cfg = yaml.safe_load(BODY_STAGE_CONFIG.read_text())["model"]
+    assert model_cfg["ncd_region"] == "body"
+    run = _train_tiny_stage(tmp_path, dataset, mined, init=str(weights), model=model_cfg)
     model, _ = load_model(run / "model.pt")
     assert model.cfg.ncd_region == "body"
     entry = evaluate_ncd(model, {"seen": dataset}, max_scenes=1, progress=False)["seen"]

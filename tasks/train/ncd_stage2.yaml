@@ -14,6 +14,15 @@ val_scenes: 8
 seed: 1
 device: auto
 threads: 2
+# The network's sizes (the rest are ncd_bench.models.network.ModelConfig's defaults): a light
+# voxel decoder and a small operation head, which plan in about 130 ms a scene on 2 CPU cores
+# instead of about 230 ms, with the same grasp success (README, "Speed").
+model:
+  light_decoder: true
+  detector:
+    local_channels: 64
+    local_hidden: 32
+    op_hidden: 128
 loss:
   lambda_grasp: 1.0
   lambda_collision: 1.0

@@ -1,6 +1,7 @@
 # Third stage of the shipped weights (make train runs it after tasks/train/ncd_stage2.yaml and
-# `ncd-bench mine`): the same losses, with half of NCD's pairs drawn from the detector's own
-# candidates on the training scenes, mined with the stage-2 weights and labelled by the exact
+# `ncd-bench mine --housing`, whose housing labels only tasks/train/ncd_body.yaml uses): the
+# same losses, with half of NCD's pairs drawn from the detector's own candidates on the training
+# scenes, mined with the stage-2 weights and labelled by the exact
 # check on the complete geometry (ncd_bench/models/mining.py), a quarter from the label grasps
 # and a quarter from the shards' pairs (surface grasps and near-misses). Why: after stage 2, NCD
 # ranked the candidates well (AUROC 0.93-0.95) but called a third of the colliding ones free
@@ -16,6 +17,15 @@ val_scenes: 8
 seed: 2
 device: auto
 threads: 2
+# The network's sizes (the rest are ncd_bench.models.network.ModelConfig's defaults): a light
+# voxel decoder and a small operation head, which plan in about 130 ms a scene on 2 CPU cores
+# instead of about 230 ms, with the same grasp success (README, "Speed").
+model:
+  light_decoder: true
+  detector:
+    local_channels: 64
+    local_hidden: 32
+    op_hidden: 128
 loss:
   lambda_grasp: 1.0
   lambda_collision: 1.0
