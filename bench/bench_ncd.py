@@ -99,6 +99,7 @@ def main() -> None:
     index_s = time.perf_counter() - t0
     rows = []
     bf16 = bf16_supported()
+    cloud = index if model.cfg.ncd_evidence else None  # NCD with observed-cloud evidence
     for m in args.sizes:
         g = _grasps(a, m, rng)
         gt = torch.from_numpy(g.to_array().astype(np.float32))
@@ -106,13 +107,15 @@ def main() -> None:
         for _ in range(args.repeats):
             with torch.no_grad():
                 t0 = time.perf_counter()
-                logits = torch.cat([model.ncd(fields, gt[i : i + 8192]) for i in range(0, m, 8192)])
+                logits = torch.cat(
+                    [model.ncd(fields, gt[i : i + 8192], cloud) for i in range(0, m, 8192)]
+                )
                 t_ncd.append(time.perf_counter() - t0)
                 if bf16:
                     t0 = time.perf_counter()
                     with decoder_precision(True):
                         lb = torch.cat(
-                            [model.ncd(fields, gt[i : i + 8192]) for i in range(0, m, 8192)]
+                            [model.ncd(fields, gt[i : i + 8192], cloud) for i in range(0, m, 8192)]
                         )
                     t_bf16.append(time.perf_counter() - t0)
             t0 = time.perf_counter()

@@ -105,7 +105,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -165,7 +165,9 @@ __all__ = [
     "point_labels",
     "sample_surface_grasps",
     "scene_seed",
+    "ShardReference",
     "shard_collision_points",
+    "shard_reference",
     "shard_scene",
     "split_task",
     "training_pool",
@@ -1177,14 +1179,45 @@ def shard_scene(folder: str | Path, index: int) -> Scene:
     return _rebuild_shard_scene(Path(folder), index)[0]
 
 
-def shard_collision_points(folder: str | Path, index: int) -> FloatArray:
-    """Complete geometry (object surfaces and table) of shard ``index``, as its NCD labels used."""
-    scene, cfg = _rebuild_shard_scene(Path(folder), index)
+def _collision_points(scene: Scene, cfg: DatagenConfig) -> FloatArray:
     return SceneGeometry.from_scene(scene).collision_points(
         cfg.labels.collision_spacing,
         table_margin=cfg.ncd_table_margin,
         seed=cfg.labels.collision_seed,
     )
+
+
+def shard_collision_points(folder: str | Path, index: int) -> FloatArray:
+    """Complete geometry (object surfaces and table) of shard ``index``, as its NCD labels used."""
+    return _collision_points(*_rebuild_shard_scene(Path(folder), index))
+
+
+class ShardReference(NamedTuple):
+    """The rebuilt scene of a shard, seen two ways the shard does not store.
+
+    Attributes:
+        collision_points: The complete geometry of its NCD labels (:func:`shard_collision_points`).
+        noise_free_cloud: The shard's camera views captured again **without depth noise** and
+            fused the same way (same views, voxels and ``max_points`` subsample): what the
+            cameras could show at best, to tell occlusion from noise in the evaluations.
+    """
+
+    collision_points: FloatArray
+    noise_free_cloud: FloatArray
+
+
+def shard_reference(folder: str | Path, index: int, backend: str = "auto") -> ShardReference:
+    """:class:`ShardReference` of shard ``index`` (one scene rebuild for both)."""
+    scene, cfg = _rebuild_shard_scene(Path(folder), index)
+    # Before the capture, as shard_collision_points reads them: a capture ends in mj_forward,
+    # which moves the bodies' poses by ~1e-8 m to agree with the settled qpos.
+    collision = _collision_points(scene, cfg)
+    with Camera(scene, backend=backend, rgb=False, noise=False) as camera:
+        cloud = camera.capture(np.random.default_rng(0)).cloud.points  # no noise: rng unused
+    if len(cloud) > cfg.max_points:
+        rng = np.random.default_rng([int(scene.seed), _STREAM_TAG])
+        cloud = cloud[np.sort(rng.choice(len(cloud), size=cfg.max_points, replace=False))]
+    return ShardReference(collision, np.asarray(cloud, np.float64))
 
 
 # --- the dataset -----------------------------------------------------------------------------

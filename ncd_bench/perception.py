@@ -180,13 +180,23 @@ def plan_views(scene: Scene) -> list[np.ndarray]:
 
 
 class Camera:
-    """The wrist camera of one scene: renders, adds noise, fuses. Close it (or use ``with``)."""
+    """The wrist camera of one scene: renders, adds noise, fuses. Close it (or use ``with``).
 
-    def __init__(self, scene: Scene, backend: str = "auto", rgb: bool = True) -> None:
+    Args:
+        scene: The scene (its task's ``camera`` section sets views, fusion and noise).
+        backend: Depth render backend.
+        rgb: Also render colour images.
+        noise: Depth noise on or off, overriding the task's ``camera.noise`` (None: the task's).
+            The evaluations use it to capture the same views without noise.
+    """
+
+    def __init__(
+        self, scene: Scene, backend: str = "auto", rgb: bool = True, noise: bool | None = None
+    ) -> None:
         self.scene = scene
         self.cfg = scene.task.camera
         self.renderer = DepthRenderer(scene.model, scene.intrinsics, backend=backend)
-        self.noise = DepthNoiseConfig(enabled=self.cfg.noise)
+        self.noise = DepthNoiseConfig(enabled=self.cfg.noise if noise is None else noise)
         try:
             self.view_configs = plan_views(scene)
         except BaseException:  # an unreachable view: no GL context left open

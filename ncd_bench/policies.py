@@ -38,6 +38,7 @@ LEARNED_POLICIES = (
     "ncd-housing",
     "grasp-only-housing",
     "ncd-body",
+    "ncd-evidence",
     "ncd-refine",
 )
 #: Entry-point group through which other packages register policies.
@@ -370,6 +371,16 @@ def _ncd_body_policy() -> Policy:
     from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS, LearnedPolicy
 
     return LearnedPolicy(name="ncd-body", use_ncd=True, weights=SHIPPED_BODY_WEIGHTS)
+
+
+@register_policy("ncd-evidence")
+def _ncd_evidence_policy() -> Policy:
+    """``ncd`` whose NCD also reads, per grasp, counts of observed points in its GSR grown and
+    shrunk by millimetres (``ModelConfig.ncd_evidence``; an extension): the same detector and
+    s_grasp, another f."""
+    from ncd_bench.models.policy import SHIPPED_EVIDENCE_WEIGHTS, LearnedPolicy
+
+    return LearnedPolicy(name="ncd-evidence", use_ncd=True, weights=SHIPPED_EVIDENCE_WEIGHTS)
 
 
 @register_policy("grasp-only")

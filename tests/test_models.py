@@ -13,10 +13,17 @@ import pytest
 import torch
 import yaml
 from conftest import light_datagen_config
+from scipy.spatial import cKDTree
 
 from ncd_bench.collision import grasp_collides
 from ncd_bench.config import ConfigError, load_task
-from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points, shard_scene
+from ncd_bench.datagen import (
+    generate_dataset,
+    load_shard,
+    shard_collision_points,
+    shard_reference,
+    shard_scene,
+)
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch, rotations_torch
 from ncd_bench.gripper import FINGER_LENGTH, FINGER_WIDTH, MAX_WIDTH
@@ -276,6 +283,23 @@ def test_shard_scene_is_rebuilt_with_the_geometry_of_its_labels(
         shard_scene(tmp_path, 0)
 
 
+def test_shard_reference_recaptures_the_views_without_noise(
+    dataset: Path, shard: dict[str, np.ndarray]
+) -> None:
+    ref = shard_reference(dataset, 0)
+    assert np.array_equal(ref.collision_points, shard_collision_points(dataset, 0))
+    again = shard_reference(dataset, 0)
+    assert np.array_equal(ref.noise_free_cloud, again.noise_free_cloud)  # deterministic
+    noisy, clean = shard["points"].astype(np.float64), ref.noise_free_cloud
+    assert 0.5 * len(noisy) < len(clean) <= CFG.max_points
+    # Without noise the fused points sit on the scene's surfaces (within the 3 mm voxels),
+    # and closer to them than the noisy cloud of the same views does.
+    tree = cKDTree(ref.collision_points)
+    d_clean, d_noisy = tree.query(clean)[0], tree.query(noisy)[0]
+    assert np.quantile(d_clean, 0.95) < 0.004
+    assert np.mean(d_clean) < np.mean(d_noisy)
+
+
 def test_evaluate_ncd_reports_every_kind_of_grasp(dataset: Path) -> None:
     torch.manual_seed(0)
     results = evaluate_ncd(NCDGraspNet().eval(), {"seen": dataset}, max_scenes=1, progress=False)
@@ -285,7 +309,10 @@ def test_evaluate_ncd_reports_every_kind_of_grasp(dataset: Path) -> None:
         for det in ("ncd", "exact_on_observed_cloud"):
             m = entry[kind][det]
             assert m["n"] > 0 and 0.0 <= m["accuracy"] <= 1.0, (kind, det)
-    assert "candidates" in ncd_eval_markdown(results)
+    assert entry["candidates"]["exact_on_noise_free_cloud"]["n"] == entry["candidates"]["ncd"]["n"]
+    assert "exact_on_noise_free_cloud" not in entry["surface"]
+    md = ncd_eval_markdown(results)
+    assert "candidates" in md and "without noise" in md
 
 
 TRAIN_CONFIGS = Path(__file__).parent.parent / "tasks" / "train"
@@ -693,6 +720,10 @@ def test_policy_names_with_weights(tmp_path: Path) -> None:
     b = make_policy("ncd-body")
     assert isinstance(b, LearnedPolicy) and b.use_ncd and b.weights == SHIPPED_BODY_WEIGHTS
     assert not b.housing_check
+    from ncd_bench.models.policy import SHIPPED_EVIDENCE_WEIGHTS
+
+    e = make_policy("ncd-evidence")
+    assert isinstance(e, LearnedPolicy) and e.use_ncd and e.weights == SHIPPED_EVIDENCE_WEIGHTS
     r = make_policy(f"ncd-refine@{path}")  # keeps its refinement steps
     assert isinstance(r, LearnedPolicy) and r.inference.refine_steps > 0 and r.weights == path
     with pytest.raises(NcdBenchError, match="no weights file"):
@@ -827,3 +858,108 @@ def test_body_ncd_flags_a_neighbour_in_the_palm_housing_that_the_gsr_misses() ->
         assert region_collides(exact, grasp, "body")[0] == inside
         assert (f_of(body, cloud, normals) < 0.5) == inside, gap
         assert f_of(gsr, cloud, normals) > 0.5, gap
+
+
+# --- NCD with observed-cloud evidence (ncd-evidence) ----------------------------------------
+
+
+def _box_cloud(n: int = 4000) -> np.ndarray:
+    """Points on the faces of a 4 x 4 x 8 cm box standing at the origin."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.08], size=(n, 3))
+    axis = rng.integers(0, 2, size=n)  # onto an x or a y face
+    side = rng.choice([-0.02, 0.02], size=n)
+    pts[np.arange(n), axis] = side
+    return pts
+
+
+def test_observed_evidence_counts_points_in_the_grown_gsr() -> None:
+    from ncd_bench.collision import PointIndex, grown_gsr, gsr_counts
+    from ncd_bench.gripper import ROBOTIQ_2F85
+    from ncd_bench.models.ncd import observed_evidence
+
+    cloud = _box_cloud()
+    # from above, fingers closing along world y: around the box (w 6 cm), and with w 3 cm,
+    # where the fingers (y in 1.5-2.5 cm) cut through its faces at y = +-2 cm
+    g = torch.tensor(
+        [[0.0, 0.0, 0.08, 0.0, 0.0, -1.0, 0.0, 0.06, 0.03], [0, 0, 0.08, 0, 0, -1.0, 0, 0.03, 0.03]]
+    )
+    grows = (-0.002, 0.0, 0.002)
+    ev = observed_evidence(PointIndex(cloud), g, grows)
+    assert ev.shape == (2, 6) and ev.dtype == torch.float32
+    batch = GraspBatch.from_array(g.double().numpy())
+    for k, grow in enumerate(grows):
+        c = gsr_counts(cloud, *grown_gsr(batch, ROBOTIQ_2F85, grow))
+        assert np.allclose(ev[:, 2 * k].numpy(), np.log1p(c.collisions), atol=1e-6)
+        assert np.allclose(ev[:, 2 * k + 1].numpy(), np.log1p(c.closing), atol=1e-6)
+    gsr, closing = ev[:, 0::2], ev[:, 1::2]
+    assert gsr[0, 1] == 0 and gsr[1, 1] > 3  # around: nothing in the GSR; through: the faces
+    assert (gsr[:, 0] <= gsr[:, 1]).all() and (gsr[:, 1] <= gsr[:, 2]).all()  # nested regions
+    assert closing[0, 1] > 3  # the box between the fingers of the grasp around it
+
+
+def test_evidence_ncd_starts_as_its_paper_ncd_and_needs_the_cloud() -> None:
+    from ncd_bench.collision import PointIndex
+    from ncd_bench.models.network import ModelConfig, init_from
+
+    torch.manual_seed(0)
+    source = NCDGraspNet().eval()
+    cfg = ModelConfig(ncd_evidence=(-0.002, 0.0, 0.002))
+    model = NCDGraspNet(cfg).eval()
+    assert model.ncd.input_dim == source.ncd.input_dim + 6
+    init_from(model, source)
+    cloud = _box_cloud()
+    pts = torch.from_numpy(cloud.astype(np.float32))
+    nrm = torch.nn.functional.normalize(torch.randn(len(cloud), 3), dim=1)
+    g = torch.tensor([[0.0, 0.0, 0.08, 0.0, 0.0, -1.0, 0.0, 0.02, 0.03]] * 2)
+    g[1, 7] = 0.06
+    with torch.no_grad():
+        want = source.ncd(source.fields(pts, nrm), g)
+        got = model.ncd(model.fields(pts, nrm), g, PointIndex(cloud))
+        with pytest.raises(ValueError, match="pass cloud"):
+            model.ncd(model.fields(pts, nrm), g)
+    assert torch.allclose(got, want, atol=1e-5)  # the evidence's weights start at zero
+    with pytest.raises(NcdBenchError, match="init weights"):
+        init_from(source, model)  # evidence cannot be dropped
+    plan = model.plan(cloud, nrm.numpy())  # plan counts the whole cloud itself
+    assert len(plan.candidates) == len(plan.f) and np.isfinite(plan.f).all()
+    # The paper NCD's hash is unchanged by the option; bad growths are clear errors.
+    assert "ncd_evidence" not in ModelConfig().to_dict() and "ncd_evidence" in cfg.to_dict()
+    with pytest.raises(ConfigError, match="ncd_evidence"):
+        ModelConfig(ncd_evidence=(0.05,))
+    with pytest.raises(ConfigError, match="ncd_evidence"):
+        ModelConfig(ncd_evidence=(float("nan"),))
+    with pytest.raises(ConfigError, match="ncd_region: gsr"):
+        ModelConfig(ncd_evidence=(0.0,), ncd_region="body")
+
+
+def test_train_only_ncd_keeps_the_detector_and_trains_the_evidence(
+    dataset: Path, tmp_path: Path
+) -> None:
+    torch.manual_seed(5)
+    first = NCDGraspNet()
+    save_model(tmp_path / "stage.pt", first, {"trained_epochs": 1})
+    cfg = {
+        "data": str(dataset),
+        "out": "run",
+        "init": "stage.pt",
+        "train_only_ncd": True,
+        "epochs": 2,
+        "lr": 1e-3,
+        "val_scenes": 1,
+        "model": {"ncd_evidence": [-0.002, 0.0]},
+        "loss": {"use_grasp": False, "use_regularizers": False, "ncd_pairs": 512},
+    }
+    (tmp_path / "ncd_only.yaml").write_text(yaml.safe_dump(cfg))
+    train_cfg, base = load_train_config(tmp_path / "ncd_only.yaml")
+    model, _ = load_model(train(train_cfg, base, progress=False))
+    before, after = first.state_dict(), model.state_dict()
+    for k, v in after.items():
+        if k.startswith(("backbone.", "heads.")):
+            assert torch.equal(v, before[k]), k  # frozen: bit-identical
+    w = after["ncd.mlp.0.weight"]
+    assert w[:, -4:].abs().sum() > 0  # the evidence's columns learned something
+    assert not torch.equal(w[:, :-4], before["ncd.mlp.0.weight"])
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump({**cfg, "loss": {"use_grasp": True}}))
+    with pytest.raises(ConfigError, match="train_only_ncd"):
+        load_train_config(tmp_path / "bad.yaml")

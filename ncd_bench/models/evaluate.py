@@ -3,9 +3,7 @@
 :func:`evaluate_ncd`: the NCD ``f(z, G) > 0.5`` against the exact collision label ``C(P, G) > 0``
 on held-out datagen shards (``ncd-bench datagen TASK --split test-seen`` / ``test-novel``): the
 labels come from the complete scene geometry, the NCD sees only the observed (fused, noisy)
-cloud. For reference the same metrics are given for the exact check run on the *observed* cloud
-(what a policy without ground truth can compute: it misses what the cameras did not see).
-Positive class = *collides*. Metrics per split and per pair kind: accuracy, balanced accuracy,
+cloud. Positive class = *collides*. Metrics per split and per pair kind: accuracy, balanced accuracy,
 precision, recall, AUROC. Kinds:
 
 * ``surface``: the shards' grasps sampled around the observed surface (half of them collide);
@@ -24,6 +22,13 @@ precision, recall, AUROC. Kinds:
   collision of a millimetre or a clearance of one is below what the observation can show;
   these rows say how much of the candidates' error lies there.
 
+For reference the same metrics are given for the exact check run on the *observed* cloud
+(``exact_on_observed_cloud``: what a policy without ground truth can compute, which misses what
+the cameras did not see) and, on the candidates' rows, on the same views captured again
+without depth noise (``exact_on_noise_free_cloud``, :func:`~ncd_bench.datagen.shard_reference`):
+what the cameras' viewpoints and the fusion alone leave out, a bound that noise-free sensing
+with this camera set-up would still have (a learned NCD can beat it only by guessing the unseen).
+
 Speed (NCD against the exact check, full planning) is measured by ``bench/bench_ncd.py``.
 """
 
@@ -40,7 +45,7 @@ from scipy.stats import rankdata
 from tqdm import tqdm
 
 from ncd_bench.collision import PointIndex, region_collides
-from ncd_bench.datagen import load_shard, shard_collision_points
+from ncd_bench.datagen import load_shard, shard_collision_points, shard_reference
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.network import NCDGraspNet
@@ -93,8 +98,9 @@ def ncd_probabilities(
     p = torch.from_numpy(np.asarray(points, dtype=np.float32))
     n = torch.from_numpy(np.asarray(normals, dtype=np.float32))
     fields = model.fields(p, n)
+    cloud = PointIndex(np.asarray(points, np.float64)) if model.cfg.ncd_evidence else None
     g = torch.from_numpy(np.asarray(grasps, dtype=np.float32))
-    out = [torch.sigmoid(model.ncd(fields, g[i : i + 8192])) for i in range(0, len(g), 8192)]
+    out = [torch.sigmoid(model.ncd(fields, g[i : i + 8192], cloud)) for i in range(0, len(g), 8192)]
     return torch.cat(out).numpy() if out else np.zeros(0)
 
 
@@ -130,13 +136,13 @@ def evaluate_ncd(
         for path in tqdm(files, desc=f"NCD eval {split}", disable=not progress, leave=False):
             a = load_shard(path)
             index = int(path.stem.split("_")[1])
-            complete = (
-                PointIndex(shard_collision_points(folder, index))
-                if candidates or region != "gsr"
-                else None
-            )
+            complete, noise_free = None, None
             if candidates:
-                cand.append(_candidate_pairs(model, a, complete))
+                ref = shard_reference(folder, index)
+                complete, noise_free = PointIndex(ref.collision_points), ref.noise_free_cloud
+                cand.append(_candidate_pairs(model, a, complete, noise_free))
+            elif region != "gsr":
+                complete = PointIndex(shard_collision_points(folder, index))
             f = ncd_probabilities(model, a["points"], a["normals"], a["ncd_grasps"])
             if region == "gsr":
                 truth.append(a["ncd_collision"] == 1)
@@ -158,7 +164,7 @@ def evaluate_ncd(
                 "exact_on_observed_cloud": binary_metrics(t[sel], e[sel].astype(np.float64)),
             }
         if cand:
-            ct, cf, ce, *clear = (np.concatenate(x) for x in zip(*cand))
+            ct, cf, ce, cn, *clear = (np.concatenate(x) for x in zip(*cand))
             for kind, sel in [("candidates", np.ones_like(ct))] + [
                 (f"candidates_clear_{round(1000 * m)}mm", c)
                 for m, c in zip(CLEAR_MARGINS, clear, strict=True)
@@ -166,6 +172,9 @@ def evaluate_ncd(
                 entry[kind] = {
                     "ncd": binary_metrics(ct[sel], 1.0 - cf[sel]),
                     "exact_on_observed_cloud": binary_metrics(ct[sel], ce[sel].astype(np.float64)),
+                    "exact_on_noise_free_cloud": binary_metrics(
+                        ct[sel], cn[sel].astype(np.float64)
+                    ),
                 }
         results[split] = entry
     if out is not None:
@@ -177,26 +186,31 @@ def evaluate_ncd(
 
 
 def _candidate_pairs(
-    model: NCDGraspNet, arrays: dict[str, np.ndarray], complete: PointIndex
+    model: NCDGraspNet,
+    arrays: dict[str, np.ndarray],
+    complete: PointIndex,
+    noise_free: np.ndarray,
 ) -> tuple[np.ndarray, ...]:
-    """(truth on the complete geometry, NCD f, exact check on the observed cloud, then one
-    "label clear of the boundary" mask per :data:`CLEAR_MARGINS`) of every candidate the
-    detector proposes on a shard's cloud, all in the model's collision region."""
+    """(truth on the complete geometry, NCD f, exact check on the observed cloud, exact check
+    on the noise-free cloud of the same views, then one "label clear of the boundary" mask per
+    :data:`CLEAR_MARGINS`) of every candidate the detector proposes on a shard's cloud, all in
+    the model's collision region."""
     plan = model.plan(arrays["points"], arrays["normals"], use_ncd=True)
     grasps = plan.candidates
     if len(grasps) == 0:
-        return (np.zeros(0, bool), np.zeros(0), np.zeros(0, bool)) + tuple(
+        return (np.zeros(0, bool), np.zeros(0), np.zeros(0, bool), np.zeros(0, bool)) + tuple(
             np.zeros(0, bool) for _ in CLEAR_MARGINS
         )
     region = model.cfg.ncd_region
     truth = region_collides(complete, grasps, region)
     observed = region_collides(arrays["points"].astype(np.float64), grasps, region)
+    without_noise = region_collides(noise_free, grasps, region)
     clear = []
     for margin in CLEAR_MARGINS:
         shrunk = region_collides(complete, grasps, region, grow=-margin)
         grown = region_collides(complete, grasps, region, grow=margin)
         clear.append(np.where(truth, shrunk, ~grown))
-    return (truth, np.asarray(plan.f, dtype=np.float64), observed, *clear)
+    return (truth, np.asarray(plan.f, dtype=np.float64), observed, without_noise, *clear)
 
 
 def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
@@ -214,7 +228,10 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
             for det, label in (
                 ("ncd", "NCD f(z, G)"),
                 ("exact_on_observed_cloud", "exact C(P_obs, G)"),
+                ("exact_on_noise_free_cloud", "exact C(P_obs without noise, G)"),
             ):
+                if det not in entry[kind]:
+                    continue
                 m = entry[kind][det]
                 auroc = "" if det != "ncd" else f"{m['auroc']:.3f}"
                 lines.append(
@@ -226,6 +243,8 @@ def ncd_eval_markdown(results: Mapping[str, Any]) -> str:
     lines.append(
         "Positive class: the grasp collides (exact C(P, G) > 0 on the complete scene geometry; "
         "for an NCD of the `body` region, a point in the GSR or the palm housing). NCD and the "
-        "exact check on the observed cloud both see only the fused camera cloud."
+        "exact check on the observed cloud both see only the fused camera cloud; the exact "
+        "check without noise sees the same views captured again without depth noise (the "
+        "candidates' rows): what occlusion and fusion alone leave out."
     )
     return "\n".join(lines) + "\n"

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ncd_bench.collision import PointIndex
 from ncd_bench.exceptions import ConfigError
 from ncd_bench.models.detector import OFFSET_SCALE, WIDTH_SCALE
 from ncd_bench.models.network import NCDGraspNet
@@ -243,7 +244,9 @@ def scene_loss(
         grasps_np, collide_np = _ncd_pairs(arrays, cfg, rng, model.cfg.ncd_region)
         g = torch.from_numpy(grasps_np.astype(np.float32)).to(device)
         free = torch.from_numpy(1.0 - collide_np.astype(np.float32)).to(device)
-        logits = model.ncd(fields, g)
+        # evidence of the whole observed cloud, as at inference (not the network's subsample)
+        cloud = PointIndex(arrays["points"].astype(np.float64)) if model.cfg.ncd_evidence else None
+        logits = model.ncd(fields, g, cloud)
         out["collision"] = F.binary_cross_entropy_with_logits(logits, free)
         with torch.no_grad():
             out["collision_acc"] = ((logits > 0).float() == free).float().mean()

@@ -13,6 +13,16 @@ grasp's own Grasp Safety Region (the fingers, the palm, the approach path, the c
 :func:`gsr_keypoints`), so the decoder sees the scene exactly where the gripper would be. The
 fields are computed once per scene; each grasp then costs only the interpolation and the MLP,
 which keeps ``f`` cheap and differentiable in ``G`` (the keypoints move with ``G``).
+
+**Observed-cloud evidence (an extension, off in the paper's ``ncd``).** With ``evidence_grows``
+the decoder also reads, per grasp, ``log(1 + n_k)`` and ``log(1 + c_k)`` with ``n_k`` the
+observed points inside the grasp's GSR grown by ``g_k`` on every face and ``c_k`` those in its
+closing region between the fingers (:func:`observed_evidence`, the exact counting of
+:mod:`ncd_bench.collision` on the fused cloud, which gives both in one pass). The 1 cm fields blur the millimetres where the
+detector's candidates are decided (a fingertip grazing its target); the counts carry them. They
+are a function of ``G`` but not differentiable in it (``ncd-refine`` moves grasps through the
+other inputs only). Their decoder weights start at zero when a stage starts from paper-NCD
+weights (:func:`~ncd_bench.models.network.init_from`), so training starts from that ``f``.
 """
 
 from __future__ import annotations
@@ -21,10 +31,12 @@ import contextlib
 import logging
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
-from ncd_bench.grasp import GRASP_ARRAY_LEN, rotations_torch
+from ncd_bench.collision import PointIndex, grown_gsr, gsr_counts
+from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch, rotations_torch
 from ncd_bench.gripper import (
     DEPTH_RANGE,
     FINGER_LENGTH,
@@ -34,6 +46,7 @@ from ncd_bench.gripper import (
     PALM_HALF_Y,
     PALM_HALF_Z,
     PREGRASP_DISTANCE,
+    ROBOTIQ_2F85,
 )
 from ncd_bench.models.backbone import GridSpec, sample_field
 
@@ -46,6 +59,7 @@ __all__ = [
     "decoder_precision",
     "gsr_keypoints",
     "num_keypoints",
+    "observed_evidence",
     "positional_encoding",
 ]
 
@@ -141,6 +155,21 @@ def gsr_keypoints(grasps: torch.Tensor, region: str = "gsr") -> torch.Tensor:
     return x[:, None, :] + torch.einsum("mij,mkj->mki", rot, local)
 
 
+def observed_evidence(
+    cloud: PointIndex, grasps: torch.Tensor, grows: tuple[float, ...]
+) -> torch.Tensor:
+    """``(M, 2 len(grows))`` float32: per growth ``g_k`` [m] (< 0: shrunk), ``log(1 + n_k)``
+    and ``log(1 + c_k)``, ``n_k`` the points of ``cloud`` in each grasp's GSR grown by ``g_k``
+    on every face and ``c_k`` those in its closing region (exact counts, one pass per growth)."""
+    batch = GraspBatch.from_array(grasps.detach().cpu().double().numpy())
+    counts = []
+    for g in grows:
+        c = gsr_counts(cloud, *grown_gsr(batch, ROBOTIQ_2F85, g))
+        counts += [c.collisions, c.closing]
+    out = torch.from_numpy(np.log1p(np.stack(counts, axis=1)).astype(np.float32))
+    return out.to(grasps.device)
+
+
 class NeuralCollisionDetector(nn.Module):
     """``f(z, G)``: collision-free probability of grasps in a scene (module docstring).
 
@@ -151,6 +180,8 @@ class NeuralCollisionDetector(nn.Module):
         hidden: Hidden layer sizes (the paper's ``(360, 512, 512, 256)``).
         region: The collision region it is trained on (:data:`~ncd_bench.collision.CollisionRegion`):
             ``"body"`` adds keypoints in the palm housing.
+        evidence_grows: GSR growths [m] of the observed-cloud evidence (module docstring; empty:
+            none, the paper's NCD). Its inputs come last.
     """
 
     def __init__(
@@ -160,13 +191,16 @@ class NeuralCollisionDetector(nn.Module):
         num_frequencies: int = 8,
         hidden: tuple[int, ...] = (360, 512, 512, 256),
         region: str = "gsr",
+        evidence_grows: tuple[float, ...] = (),
     ) -> None:
         super().__init__()
         self.grid = grid
         self.num_frequencies = num_frequencies
         self.region = region
+        self.evidence_grows = tuple(evidence_grows)
         enc = 7 * (1 + 2 * num_frequencies)  # x (3), v (3), phi (1)
-        self.input_dim = enc + 2 + num_keypoints(region) * field_channels
+        evidence = 2 * len(self.evidence_grows)  # GSR and closing-region counts per growth
+        self.input_dim = enc + 2 + num_keypoints(region) * field_channels + evidence
         layers: list[nn.Module] = []
         width = self.input_dim
         for h in hidden:
@@ -193,11 +227,24 @@ class NeuralCollisionDetector(nn.Module):
         feats = [sample_field(f, keys, self.grid) for f in fields]
         return torch.cat(feats, dim=-1).flatten(1)
 
-    def forward(self, fields: tuple[torch.Tensor, ...], grasps: torch.Tensor) -> torch.Tensor:
-        """Collision-free **logits** ``(M,)`` of ``(M, 9)`` grasps; ``f = sigmoid(logit)``."""
+    def forward(
+        self,
+        fields: tuple[torch.Tensor, ...],
+        grasps: torch.Tensor,
+        cloud: PointIndex | None = None,
+    ) -> torch.Tensor:
+        """Collision-free **logits** ``(M,)`` of ``(M, 9)`` grasps; ``f = sigmoid(logit)``.
+
+        ``cloud``: the observed (fused) cloud, required when the detector reads evidence.
+        """
         if grasps.ndim != 2 or grasps.shape[1] != GRASP_ARRAY_LEN:
             raise ValueError(f"grasps must be (M, {GRASP_ARRAY_LEN}), got {tuple(grasps.shape)}")
+        if self.evidence_grows and cloud is None:
+            raise ValueError("this NCD reads observed-cloud evidence: pass cloud (a PointIndex)")
         if grasps.shape[0] == 0:
             return grasps.new_zeros((0,))
-        h = torch.cat([self.encode_grasps(grasps), self.latent(fields, grasps)], dim=1)
-        return self.mlp(h).squeeze(-1).float()
+        parts = [self.encode_grasps(grasps), self.latent(fields, grasps)]
+        if self.evidence_grows:
+            assert cloud is not None
+            parts.append(observed_evidence(cloud, grasps, self.evidence_grows).to(grasps.dtype))
+        return self.mlp(torch.cat(parts, dim=1)).squeeze(-1).float()

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ncd_bench.collision import COLLISION_REGIONS
+from ncd_bench.collision import COLLISION_REGIONS, PointIndex
 from ncd_bench.config import from_dict
 from ncd_bench.exceptions import ConfigError, NcdBenchError
 from ncd_bench.grasp import GraspBatch
@@ -59,7 +59,9 @@ _LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
 #: every file from before them has (so those files keep their hashes and load as trained).
 _LATER_DETECTOR_DEFAULTS = {"local_hidden": 64, "op_hidden": 256}
 #: The same for the model's own options.
-_LATER_MODEL_DEFAULTS = {"light_decoder": False}
+_LATER_MODEL_DEFAULTS: dict[str, Any] = {"light_decoder": False, "ncd_evidence": []}
+#: Largest |growth| [m] of ``ModelConfig.ncd_evidence``.
+MAX_EVIDENCE_GROW = 0.01
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,8 @@ class ModelConfig:
         ncd_region: The collision region NCD learns (:data:`~ncd_bench.collision.CollisionRegion`):
             the paper's GSR (``"gsr"``), or the GSR and the 2F-85's palm housing (``"body"``,
             with keypoints in the housing too). Training labels follow it.
+        ncd_evidence: GSR growths [m] of NCD's observed-cloud evidence (an extension:
+            :func:`~ncd_bench.models.ncd.observed_evidence`); empty (the paper's NCD): none.
     """
 
     grid: GridSpec = field(default_factory=GridSpec)
@@ -137,12 +141,20 @@ class ModelConfig:
     ncd_frequencies: int = 8
     ncd_hidden: tuple[int, ...] = (360, 512, 512, 256)
     ncd_region: str = "gsr"
+    ncd_evidence: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.ncd_region not in COLLISION_REGIONS:
             raise ConfigError(
                 f"model.ncd_region: must be one of {COLLISION_REGIONS}, got {self.ncd_region!r}"
             )
+        bad = [g for g in self.ncd_evidence if not abs(g) <= MAX_EVIDENCE_GROW]  # NaN too
+        if bad:
+            raise ConfigError(
+                f"model.ncd_evidence: growths must be within +-{MAX_EVIDENCE_GROW} m, got {bad}"
+            )
+        if self.ncd_evidence and self.ncd_region != "gsr":
+            raise ConfigError("model.ncd_evidence: counts the paper's GSR; use ncd_region: gsr")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (lists for tuples). Options added after weights were shipped are left out
@@ -210,7 +222,12 @@ class NCDGraspNet(nn.Module):
         field_channels = cfg.fine_channels + cfg.coarse_channels
         self.heads = GraspHeads(cfg.detector, cfg.grid, field_channels)
         self.ncd = NeuralCollisionDetector(
-            cfg.grid, field_channels, cfg.ncd_frequencies, cfg.ncd_hidden, cfg.ncd_region
+            cfg.grid,
+            field_channels,
+            cfg.ncd_frequencies,
+            cfg.ncd_hidden,
+            cfg.ncd_region,
+            cfg.ncd_evidence,
         )
 
     def fields(self, points: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -305,10 +322,12 @@ class NCDGraspNet(nn.Module):
         t3 = time.perf_counter()
         timings["operation"] = t3 - t2
         if use_ncd:
+            # the evidence counts the whole fused cloud, not the network's subsample
+            cloud = PointIndex(np.asarray(points, np.float64)) if self.cfg.ncd_evidence else None
             with decoder_precision(cfg.ncd_bf16):
-                f = torch.sigmoid(self.ncd(fields, cand_g))
+                f = torch.sigmoid(self.ncd(fields, cand_g, cloud))
             if cfg.refine_steps > 0:
-                cand_g, f = self.refine(fields, cand_g, f * s_grasp, cfg)
+                cand_g, f = self.refine(fields, cand_g, f * s_grasp, cfg, cloud)
                 timings["refine"] = time.perf_counter() - t3
             s_total = s_grasp * f
             f_np = f.numpy().astype(np.float64)
@@ -340,6 +359,7 @@ class NCDGraspNet(nn.Module):
         grasps: torch.Tensor,
         scores: torch.Tensor,
         cfg: InferenceConfig,
+        cloud: PointIndex | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``ncd-refine``: gradient steps on the best grasps through the differentiable NCD.
 
@@ -348,7 +368,8 @@ class NCDGraspNet(nn.Module):
         choices) to maximize ``log f(z, G)``, by normalized gradient steps of ``refine_step``
         metres, at most ``refine_max_shift`` in all, and the width stays within the stroke.
 
-        Returns the grasps (refined rows replaced) and their new ``f``.
+        Returns the grasps (refined rows replaced) and their new ``f``. ``cloud``: the observed
+        cloud of an NCD with evidence (counted again at every step, without a gradient).
         """
         k = min(cfg.refine_top, len(grasps))
         top = torch.topk(scores, k).indices
@@ -360,7 +381,7 @@ class NCDGraspNet(nn.Module):
                 g = torch.cat(
                     [g0[:, :3] + d[:, :3], g0[:, 3:7], g0[:, 7:8] + d[:, 3:], g0[:, 8:]], 1
                 )
-                loss = -torch.nn.functional.logsigmoid(self.ncd(fields, g)).sum()
+                loss = -torch.nn.functional.logsigmoid(self.ncd(fields, g, cloud)).sum()
                 (grad,) = torch.autograd.grad(loss, d)
             step = grad / grad.norm(dim=1, keepdim=True).clamp(min=1e-12)
             delta = delta - cfg.refine_step * step
@@ -372,7 +393,7 @@ class NCDGraspNet(nn.Module):
         g[:, 7] = g[:, 7].clamp(0.0, MAX_WIDTH)
         out = grasps.clone()
         out[top] = g
-        return out, torch.sigmoid(self.ncd(fields, out))
+        return out, torch.sigmoid(self.ncd(fields, out, cloud))
 
 
 def save_model(path: str | Path, model: NCDGraspNet, meta: dict[str, Any] | None = None) -> None:
@@ -394,23 +415,33 @@ def save_model(path: str | Path, model: NCDGraspNet, meta: dict[str, Any] | None
 def init_from(model: NCDGraspNet, source: NCDGraspNet) -> None:
     """Copy ``source``'s weights into ``model`` (a training stage's ``init``).
 
-    The configs must be equal, except that a paper-GSR ``source`` may start a ``"body"`` model:
-    the NCD decoder's first layer then gets zero weights for the housing keypoints' features
-    (appended after the GSR ones), so the new model starts out computing exactly ``source``'s
-    ``f`` and learns what the housing adds.
+    The configs must be equal, except that a paper-NCD ``source`` may start a wider NCD: a
+    ``"body"`` one (housing keypoints) or one with observed-cloud evidence
+    (``ncd_evidence``). The NCD decoder's first layer then gets zero weights for the new inputs
+    (appended after the old ones), so the new model starts out computing exactly ``source``'s
+    ``f`` and learns what they add.
 
     Raises:
         NcdBenchError: the architectures differ otherwise.
     """
-    want = dataclasses.replace(model.cfg, ncd_region=source.cfg.ncd_region)
-    widen = (source.cfg.ncd_region, model.cfg.ncd_region) == ("gsr", "body")
-    if want != source.cfg or not (widen or model.cfg == source.cfg):
+    src, dst = source.cfg, model.cfg
+    want = dataclasses.replace(dst, ncd_region=src.ncd_region, ncd_evidence=src.ncd_evidence)
+    widen_region = (src.ncd_region, dst.ncd_region) == ("gsr", "body")
+    add_evidence = not src.ncd_evidence and bool(dst.ncd_evidence)
+    same = dst == src
+    ok = want == src and (
+        same
+        or (widen_region and dst.ncd_evidence == src.ncd_evidence)
+        or (add_evidence and dst.ncd_region == src.ncd_region)
+    )
+    if not ok:
         raise NcdBenchError(
-            f"init weights have config {config_hash(source.cfg)}, but this stage trains "
-            f"{config_hash(model.cfg)}; only a paper-GSR NCD can start a body one"
+            f"init weights have config {config_hash(src)}, but this stage trains "
+            f"{config_hash(dst)}; only a paper-GSR NCD can start a body one, and only an NCD "
+            "without evidence one with it"
         )
     state = source.state_dict()
-    if widen:
+    if not same:
         key = "ncd.mlp.0.weight"
         old = state[key]
         new = torch.zeros_like(model.state_dict()[key])

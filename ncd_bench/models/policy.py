@@ -28,6 +28,7 @@ from ncd_bench.policies import PlanContext
 
 __all__ = [
     "SHIPPED_BODY_WEIGHTS",
+    "SHIPPED_EVIDENCE_WEIGHTS",
     "SHIPPED_WEIGHTS",
     "WEIGHTS_ENV",
     "LearnedPolicy",
@@ -39,6 +40,10 @@ SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "ncd_procedural.
 #: The shipped weights whose NCD learned the ``"body"`` region (GSR and palm housing), for
 #: ``ncd-body`` (``tasks/train/ncd_body.yaml``).
 SHIPPED_BODY_WEIGHTS = SHIPPED_WEIGHTS.with_name("ncd_procedural_body.pt")
+#: The shipped weights whose NCD also reads observed-cloud evidence (an extension, for
+#: ``ncd-evidence``; ``tasks/train/ncd_evidence.yaml``): the backbone and heads of
+#: :data:`SHIPPED_WEIGHTS` with a retrained NCD decoder.
+SHIPPED_EVIDENCE_WEIGHTS = SHIPPED_WEIGHTS.with_name("ncd_procedural_evidence.pt")
 #: Environment variable naming other weights.
 WEIGHTS_ENV = "NCD_BENCH_WEIGHTS"
 

@@ -34,6 +34,7 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from ncd_bench.collision import PointIndex
 from ncd_bench.config import ConfigError, differing_keys, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
@@ -100,6 +101,10 @@ class TrainConfig:
         candidates: Folder of mined candidates of ``data`` (``ncd-bench mine``, relative to
             the config), for ``loss.ncd_candidate_fraction``; it also holds the housing labels
             that a ``"body"`` model (``model.ncd_region``) trains on. None: none.
+        train_only_ncd: Train the NCD decoder alone: the backbone and the grasp heads keep the
+            ``init`` weights (frozen, in eval mode), so the detector and its ``s_grasp`` stay
+            those of ``init``. Needs ``init`` and ``loss.use_grasp`` and
+            ``loss.use_regularizers`` off (they train only the frozen parts).
     """
 
     data: str
@@ -119,6 +124,7 @@ class TrainConfig:
     max_minutes: float | None = None
     init: str | None = None
     candidates: str | None = None
+    train_only_ncd: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1:
@@ -131,6 +137,13 @@ class TrainConfig:
             raise ConfigError(
                 "loss.ncd_candidate_fraction > 0 needs candidates: a folder of mined candidates "
                 "(ncd-bench mine)"
+            )
+        if self.train_only_ncd and (
+            self.init is None or self.loss.use_grasp or self.loss.use_regularizers
+        ):
+            raise ConfigError(
+                "train_only_ncd: needs init (the frozen backbone and heads) and "
+                "loss.use_grasp and loss.use_regularizers false (they train only those parts)"
             )
         if self.model.ncd_region != "gsr" and self.candidates is None:
             raise ConfigError(
@@ -233,13 +246,14 @@ def _validate(
         pts = torch.from_numpy(arrays["points"].astype(np.float32)).to(device)
         nrm = torch.from_numpy(arrays["normals"].astype(np.float32)).to(device)
         fields = model.fields(pts, nrm)
+        cloud = PointIndex(arrays["points"].astype(np.float64)) if cfg.model.ncd_evidence else None
         for prefix, pairs in decisions.items():
             if f"{prefix}_grasps" not in arrays:
                 continue
             g = torch.from_numpy(arrays[f"{prefix}_grasps"].astype(np.float32)).to(device)
-            pred_free = (model.ncd(fields, g) > 0).cpu().numpy()
+            pred_free = (model.ncd(fields, g, cloud) > 0).cpu().numpy()
             pairs.append((ncd_labels(arrays, prefix, model.cfg.ncd_region) == 0, pred_free))
-    model.train()
+    _train_mode(model, cfg)
     res = {f"val_{k}": v / max(len(scenes), 1) for k, v in sums.items()}
     for prefix, key in (("ncd", "val_ncd"), ("cand", "val_ncd_candidate")):
         if decisions[prefix]:
@@ -249,6 +263,14 @@ def _validate(
                 res["val_ncd_accuracy"] = m["accuracy"]
             res[f"{key}_balanced_accuracy"] = m["balanced_accuracy"]
     return res
+
+
+def _train_mode(model: NCDGraspNet, cfg: TrainConfig) -> None:
+    """Training mode, with the frozen parts of ``train_only_ncd`` kept in eval mode."""
+    model.train()
+    if cfg.train_only_ncd:
+        model.backbone.eval()
+        model.heads.eval()
 
 
 def _plot(csv_path: Path, png_path: Path) -> None:
@@ -352,7 +374,11 @@ def train(
     if cfg.init is not None:
         init_model, init_meta = load_model(base / cfg.init)
         init_from(model, init_model.to(device))
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.train_only_ncd:
+        for part in (model.backbone, model.heads):
+            part.requires_grad_(False)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     total_steps = cfg.epochs * len(train_scenes)
     start_epoch, elapsed = 0, 0.0
     ckpt = out / "last.pt"
@@ -392,7 +418,7 @@ def train(
     if csv_path.exists():  # a resumed run keeps the columns it started with
         with csv_path.open() as fh:
             fieldnames = next(csv.reader(fh), fieldnames)
-    model.train()
+    _train_mode(model, cfg)
     t_start = time.time() - elapsed  # the run's clock, over every invocation
     t_invocation = time.time()  # max_minutes: this invocation's budget
     stopped_early = False
@@ -414,7 +440,7 @@ def train(
                 raise NcdBenchError(f"non-finite loss at epoch {epoch + 1}, scene {i}: {out_terms}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             for k in LOGGED_TERMS:
                 if k in out_terms:
