@@ -25,9 +25,10 @@ test-fast: $(STAMP)
 # the paper's real-robot protocol (20 scenes x 5 objects, 5 attempts) for the available policies.
 # `ncd` is the paper's method, `grasp-only` its baseline; `ncd-body`'s NCD learned the palm
 # housing too, which the paper's collision region leaves out, and the `-housing` variants check
-# it on the observed cloud instead; `oracle` is the upper bound of
+# it on the observed cloud instead; `ncd-evidence`'s NCD also counts the observed points in and
+# around each grasp's GSR (an extension); `oracle` is the upper bound of
 # a perfect detector (ground-truth meshes), `random` the lower bound.
-BENCH_POLICIES ?= ncd ncd-body ncd-housing ncd-refine grasp-only grasp-only-housing antipodal oracle random
+BENCH_POLICIES ?= ncd ncd-body ncd-housing ncd-evidence ncd-refine grasp-only grasp-only-housing antipodal oracle random
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)
@@ -39,11 +40,13 @@ bench: $(STAMP)
 # training stages, the second starting from the first. The detector's own candidates are mined
 # with the second stage's weights (labelled for the GSR and the palm housing), and two third
 # stages start from stage 2 and learn from them: the paper-GSR `ncd` weights and the `ncd-body`
-# weights, whose NCD also learned the housing (resumable: rerun after a crash).
+# weights, whose NCD also learned the housing. Last, the `ncd-evidence` weights: stage 3 with its
+# NCD decoder alone trained again, reading observed-cloud evidence (resumable: rerun after a crash).
 TRAIN_SCENES ?= 160
 TRAIN_DATA ?= data/train_scenes
 WEIGHTS ?= ncd_bench/models/weights/ncd_procedural.pt
 BODY_WEIGHTS ?= ncd_bench/models/weights/ncd_procedural_body.pt
+EVIDENCE_WEIGHTS ?= ncd_bench/models/weights/ncd_procedural_evidence.pt
 train: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --scenes $(TRAIN_SCENES) --out $(TRAIN_DATA) --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/ncd.yaml --data $(abspath $(TRAIN_DATA)) --resume
@@ -53,6 +56,8 @@ train: $(STAMP)
 		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(WEIGHTS)
 	$(VENV)/bin/ncd-bench train tasks/train/ncd_body.yaml --data $(abspath $(TRAIN_DATA)) \
 		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(BODY_WEIGHTS)
+	$(VENV)/bin/ncd-bench train tasks/train/ncd_evidence.yaml --data $(abspath $(TRAIN_DATA)) \
+		--candidates $(abspath $(TRAIN_DATA))-mined --resume --install $(EVIDENCE_WEIGHTS)
 
 # NCD against the exact check on held-out scenes of seen and of novel objects, and its speed.
 EVAL_SCENES ?= 12
@@ -61,6 +66,7 @@ eval-ncd: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_scenes --split test-novel --scenes $(EVAL_SCENES) --out $(TRAIN_DATA)-test-novel --workers 2
 	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --out out/ncd_eval
 	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --weights $(BODY_WEIGHTS) --out out/ncd_eval_body
+	$(VENV)/bin/ncd-bench eval-ncd --split seen=$(TRAIN_DATA)-test-seen --split novel=$(TRAIN_DATA)-test-novel --weights $(EVIDENCE_WEIGHTS) --out out/ncd_eval_evidence
 	$(PY) bench/bench_ncd.py --data $(TRAIN_DATA)-test-seen --json out/ncd_eval/speed.json
 
 figures: $(STAMP)

@@ -523,14 +523,16 @@ def test_shipped_weights_plan_deterministically(shard: dict[str, np.ndarray]) ->
 
 
 @needs_weights
-def test_ncd_separates_grasps_through_and_around_an_isolated_box() -> None:
+@pytest.mark.parametrize("which", ["ncd", "ncd-evidence"])
+def test_ncd_separates_grasps_through_and_around_an_isolated_box(which: str) -> None:
     """A 6 cm box on the table: grasps whose fingers pass through it collide, grasps that
     straddle it from above (opening 8 cm) are free; NCD must agree with the exact check."""
     import trimesh
 
-    from ncd_bench.collision import grasp_collides
+    from ncd_bench.collision import PointIndex, grasp_collides
+    from ncd_bench.models.policy import SHIPPED_EVIDENCE_WEIGHTS
 
-    model, _ = load_model(SHIPPED_WEIGHTS)
+    model, _ = load_model(SHIPPED_WEIGHTS if which == "ncd" else SHIPPED_EVIDENCE_WEIGHTS)
     box = trimesh.creation.box((0.06, 0.06, 0.06))
     box.apply_translation((0.0, 0.0, 0.03))
     pts, idx = trimesh.sample.sample_surface_even(box, 6000, seed=0)
@@ -558,10 +560,29 @@ def test_ncd_separates_grasps_through_and_around_an_isolated_box() -> None:
     assert not exact[:4].any() and exact[4:].all()
     with torch.no_grad():
         p, n = torch.from_numpy(cloud), torch.from_numpy(normals.astype(np.float32))
+        index = PointIndex(cloud.astype(np.float64)) if model.cfg.ncd_evidence else None
         f = torch.sigmoid(
-            model.ncd(model.fields(p, n), torch.from_numpy(grasps.to_array()).float())
+            model.ncd(model.fields(p, n), torch.from_numpy(grasps.to_array()).float(), index)
         )
     assert bool((f[:4] > 0.5).all()) and bool((f[4:] < 0.5).all()), f
+
+
+@needs_weights
+def test_shipped_evidence_weights_keep_the_ncd_detector(shard: dict[str, np.ndarray]) -> None:
+    # ncd-evidence retrained only the NCD decoder of the shipped ncd weights: the same
+    # candidates and s_grasp, another f; all shipped weights together stay within 20 MiB.
+    from ncd_bench.models.policy import SHIPPED_EVIDENCE_WEIGHTS
+
+    base, _ = load_model(SHIPPED_WEIGHTS)
+    model, meta = load_model(SHIPPED_EVIDENCE_WEIGHTS)
+    assert model.cfg.ncd_evidence and meta["train_config"]["train_only_ncd"]
+    a, b = base.state_dict(), model.state_dict()
+    assert all(torch.equal(v, a[k]) for k, v in b.items() if not k.startswith("ncd."))
+    pa = base.plan(shard["points"], shard["normals"])
+    pb = model.plan(shard["points"], shard["normals"])
+    assert np.array_equal(pa.candidates.to_array(), pb.candidates.to_array())
+    assert np.array_equal(pa.s_grasp, pb.s_grasp) and not np.array_equal(pa.f, pb.f)
+    assert sum(w.stat().st_size for w in SHIPPED_WEIGHTS.parent.glob("*.pt")) <= 20 * 2**20
 
 
 @needs_weights
