@@ -329,6 +329,11 @@ def _run_identity(cfg: TrainConfig, manifest: dict[str, Any]) -> dict[str, Any]:
     data = cfg.to_dict()
     for key in ("data", "out", "init", "candidates", "epochs", "max_minutes", "threads", "device"):
         data.pop(key, None)
+    # checkpoints from before these options resume as before
+    if not data.get("train_only_ncd"):
+        data.pop("train_only_ncd", None)
+    if not data["model"].get("ncd_evidence"):
+        data["model"].pop("ncd_evidence", None)
     data["data_fingerprint"] = manifest.get("fingerprint")
     data["init"] = cfg.init is not None
     data["candidates"] = cfg.candidates is not None
