@@ -1198,7 +1198,7 @@ class ShardReference(NamedTuple):
     Attributes:
         collision_points: The complete geometry of its NCD labels (:func:`shard_collision_points`).
         noise_free_cloud: The shard's camera views captured again **without depth noise** and
-            fused the same way (same views, voxels and ``max_points`` subsample): what the
+            fused the same way (same views and voxels, a ``max_points`` subsample): what the
             cameras could show at best, to tell occlusion from noise in the evaluations.
     """
 

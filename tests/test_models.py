@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import math
 from dataclasses import replace
@@ -18,6 +19,7 @@ from scipy.spatial import cKDTree
 from ncd_bench.collision import grasp_collides
 from ncd_bench.config import ConfigError, load_task
 from ncd_bench.datagen import (
+    DatagenConfig,
     generate_dataset,
     load_shard,
     shard_collision_points,
@@ -950,6 +952,18 @@ def test_evidence_ncd_starts_as_its_paper_ncd_and_needs_the_cloud() -> None:
         ModelConfig(ncd_evidence=(0.05,))
     with pytest.raises(ConfigError, match="ncd_evidence"):
         ModelConfig(ncd_evidence=(float("nan"),))
+    with pytest.raises(ConfigError, match="ncd_evidence"):
+        ModelConfig(ncd_evidence=(-0.005,))  # the fingers' boxes would vanish
+    # Counts scale with the cloud's density: inference counts at the training shards'.
+    assert ModelConfig().ncd_evidence_points == DatagenConfig().max_points
+    small = NCDGraspNet(dataclasses.replace(cfg, ncd_evidence_points=1000)).eval()
+    small.load_state_dict(model.state_dict())
+    dense = np.concatenate([cloud, cloud + 1e-4, cloud - 1e-4])  # 12,000 distinct points
+    a = small.plan(dense, np.concatenate([nrm.numpy()] * 3), rng=np.random.default_rng(1))
+    b = small.plan(dense, np.concatenate([nrm.numpy()] * 3), rng=np.random.default_rng(1))
+    assert np.array_equal(a.f, b.f)
+    picked = small._evidence_cloud(dense, np.random.default_rng(2)).points
+    assert len(picked) == 1000 and len(np.unique(picked, axis=0)) == len(picked)
     with pytest.raises(ConfigError, match="ncd_region: gsr"):
         ModelConfig(ncd_evidence=(0.0,), ncd_region="body")
 

@@ -244,7 +244,8 @@ def scene_loss(
         grasps_np, collide_np = _ncd_pairs(arrays, cfg, rng, model.cfg.ncd_region)
         g = torch.from_numpy(grasps_np.astype(np.float32)).to(device)
         free = torch.from_numpy(1.0 - collide_np.astype(np.float32)).to(device)
-        # evidence of the whole observed cloud, as at inference (not the network's subsample)
+        # evidence of the shard's whole cloud (DatagenConfig.max_points of the capture), not
+        # the network's subsample: inference counts at that density (ncd_evidence_points)
         cloud = PointIndex(arrays["points"].astype(np.float64)) if model.cfg.ncd_evidence else None
         logits = model.ncd(fields, g, cloud)
         out["collision"] = F.binary_cross_entropy_with_logits(logits, free)

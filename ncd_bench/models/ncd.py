@@ -18,11 +18,12 @@ which keeps ``f`` cheap and differentiable in ``G`` (the keypoints move with ``G
 the decoder also reads, per grasp, ``log(1 + n_k)`` and ``log(1 + c_k)`` with ``n_k`` the
 observed points inside the grasp's GSR grown by ``g_k`` on every face and ``c_k`` those in its
 closing region between the fingers (:func:`observed_evidence`, the exact counting of
-:mod:`ncd_bench.collision` on the fused cloud, which gives both in one pass). The 1 cm fields blur the millimetres where the
-detector's candidates are decided (a fingertip grazing its target); the counts carry them. They
-are a function of ``G`` but not differentiable in it (``ncd-refine`` moves grasps through the
-other inputs only). Their decoder weights start at zero when a stage starts from paper-NCD
-weights (:func:`~ncd_bench.models.network.init_from`), so training starts from that ``f``.
+:mod:`ncd_bench.collision` on the fused cloud at the training clouds' density, which gives both
+in one pass). The 1 cm fields blur the millimetres where the detector's candidates are decided
+(a fingertip grazing its target); the counts carry them. They are a function of ``G`` but not
+differentiable in it (``ncd-refine`` moves grasps through the other inputs only). Their decoder
+weights start at zero when a stage starts from paper-NCD weights
+(:func:`~ncd_bench.models.network.init_from`), so training starts from that ``f``.
 """
 
 from __future__ import annotations

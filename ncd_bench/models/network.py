@@ -32,7 +32,7 @@ from ncd_bench.collision import COLLISION_REGIONS, PointIndex
 from ncd_bench.config import from_dict
 from ncd_bench.exceptions import ConfigError, NcdBenchError
 from ncd_bench.grasp import GraspBatch
-from ncd_bench.gripper import MAX_WIDTH
+from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.labels import LabelConfig
 from ncd_bench.models.backbone import GridSpec, VoxelUNet, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
@@ -59,9 +59,15 @@ _LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
 #: every file from before them has (so those files keep their hashes and load as trained).
 _LATER_DETECTOR_DEFAULTS = {"local_hidden": 64, "op_hidden": 256}
 #: The same for the model's own options.
-_LATER_MODEL_DEFAULTS: dict[str, Any] = {"light_decoder": False, "ncd_evidence": []}
-#: Largest |growth| [m] of ``ModelConfig.ncd_evidence``.
+_LATER_MODEL_DEFAULTS: dict[str, Any] = {
+    "light_decoder": False,
+    "ncd_evidence": [],
+    "ncd_evidence_points": 20_000,
+}
+#: Largest growth [m] of ``ModelConfig.ncd_evidence``; shrinking is bounded by half the finger
+#: width (the fingers' boxes vanish there, ``collision.grown_gsr``).
 MAX_EVIDENCE_GROW = 0.01
+MIN_EVIDENCE_GROW = -FINGER_WIDTH / 2
 
 
 @dataclass(frozen=True)
@@ -130,6 +136,9 @@ class ModelConfig:
             with keypoints in the housing too). Training labels follow it.
         ncd_evidence: GSR growths [m] of NCD's observed-cloud evidence (an extension:
             :func:`~ncd_bench.models.ncd.observed_evidence`); empty (the paper's NCD): none.
+        ncd_evidence_points: The evidence counts a uniform subsample of at most this many
+            points of the fused cloud: counts scale with the cloud's density, so inference
+            must count at the density of the training clouds (``DatagenConfig.max_points``).
     """
 
     grid: GridSpec = field(default_factory=GridSpec)
@@ -142,17 +151,21 @@ class ModelConfig:
     ncd_hidden: tuple[int, ...] = (360, 512, 512, 256)
     ncd_region: str = "gsr"
     ncd_evidence: tuple[float, ...] = ()
+    ncd_evidence_points: int = 20_000
 
     def __post_init__(self) -> None:
         if self.ncd_region not in COLLISION_REGIONS:
             raise ConfigError(
                 f"model.ncd_region: must be one of {COLLISION_REGIONS}, got {self.ncd_region!r}"
             )
-        bad = [g for g in self.ncd_evidence if not abs(g) <= MAX_EVIDENCE_GROW]  # NaN too
-        if bad:
+        bad = [g for g in self.ncd_evidence if not MIN_EVIDENCE_GROW < g <= MAX_EVIDENCE_GROW]
+        if bad:  # NaN too
             raise ConfigError(
-                f"model.ncd_evidence: growths must be within +-{MAX_EVIDENCE_GROW} m, got {bad}"
+                f"model.ncd_evidence: growths must be in ({MIN_EVIDENCE_GROW}, "
+                f"{MAX_EVIDENCE_GROW}] m, got {bad}"
             )
+        if self.ncd_evidence_points < 1:
+            raise ConfigError("model.ncd_evidence_points: must be >= 1")
         if self.ncd_evidence and self.ncd_region != "gsr":
             raise ConfigError("model.ncd_evidence: counts the paper's GSR; use ncd_region: gsr")
 
@@ -322,8 +335,7 @@ class NCDGraspNet(nn.Module):
         t3 = time.perf_counter()
         timings["operation"] = t3 - t2
         if use_ncd:
-            # the evidence counts the whole fused cloud, not the network's subsample
-            cloud = PointIndex(np.asarray(points, np.float64)) if self.cfg.ncd_evidence else None
+            cloud = self._evidence_cloud(points, rng) if self.cfg.ncd_evidence else None
             with decoder_precision(cfg.ncd_bf16):
                 f = torch.sigmoid(self.ncd(fields, cand_g, cloud))
             if cfg.refine_steps > 0:
@@ -352,6 +364,15 @@ class NCDGraspNet(nn.Module):
             gness.numpy(),
             timings,
         )
+
+    def _evidence_cloud(self, points: np.ndarray, rng: np.random.Generator) -> PointIndex:
+        """The cloud the evidence counts: the fused cloud (not the network's subsample), cut to
+        ``ncd_evidence_points`` as the training shards were (``DatagenConfig.max_points``)."""
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(pts) > self.cfg.ncd_evidence_points:
+            keep = rng.choice(len(pts), self.cfg.ncd_evidence_points, replace=False)
+            pts = pts[np.sort(keep)]
+        return PointIndex(pts)
 
     def refine(
         self,

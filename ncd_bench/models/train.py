@@ -139,11 +139,15 @@ class TrainConfig:
                 "(ncd-bench mine)"
             )
         if self.train_only_ncd and (
-            self.init is None or self.loss.use_grasp or self.loss.use_regularizers
+            self.init is None
+            or self.loss.use_grasp
+            or self.loss.use_regularizers
+            or not self.loss.use_collision
         ):
             raise ConfigError(
-                "train_only_ncd: needs init (the frozen backbone and heads) and "
-                "loss.use_grasp and loss.use_regularizers false (they train only those parts)"
+                "train_only_ncd: needs init (the frozen backbone and heads), loss.use_collision "
+                "true and loss.use_grasp and loss.use_regularizers false (they train only the "
+                "frozen parts)"
             )
         if self.model.ncd_region != "gsr" and self.candidates is None:
             raise ConfigError(
