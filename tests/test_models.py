@@ -962,7 +962,7 @@ def test_evidence_ncd_starts_as_its_paper_ncd_and_needs_the_cloud() -> None:
     a = small.plan(dense, np.concatenate([nrm.numpy()] * 3), rng=np.random.default_rng(1))
     b = small.plan(dense, np.concatenate([nrm.numpy()] * 3), rng=np.random.default_rng(1))
     assert np.array_equal(a.f, b.f)
-    picked = small._evidence_cloud(dense, np.random.default_rng(2)).points
+    picked = small.evidence_cloud(dense, np.random.default_rng(2)).points
     assert len(picked) == 1000 and len(np.unique(picked, axis=0)) == len(picked)
     with pytest.raises(ConfigError, match="ncd_region: gsr"):
         ModelConfig(ncd_evidence=(0.0,), ncd_region="body")

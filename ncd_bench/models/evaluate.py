@@ -98,7 +98,7 @@ def ncd_probabilities(
     p = torch.from_numpy(np.asarray(points, dtype=np.float32))
     n = torch.from_numpy(np.asarray(normals, dtype=np.float32))
     fields = model.fields(p, n)
-    cloud = PointIndex(np.asarray(points, np.float64)) if model.cfg.ncd_evidence else None
+    cloud = model.evidence_cloud(points) if model.cfg.ncd_evidence else None
     g = torch.from_numpy(np.asarray(grasps, dtype=np.float32))
     out = [torch.sigmoid(model.ncd(fields, g[i : i + 8192], cloud)) for i in range(0, len(g), 8192)]
     return torch.cat(out).numpy() if out else np.zeros(0)

@@ -28,7 +28,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ncd_bench.collision import PointIndex
 from ncd_bench.exceptions import ConfigError
 from ncd_bench.models.detector import OFFSET_SCALE, WIDTH_SCALE
 from ncd_bench.models.network import NCDGraspNet
@@ -246,7 +245,7 @@ def scene_loss(
         free = torch.from_numpy(1.0 - collide_np.astype(np.float32)).to(device)
         # evidence of the shard's whole cloud (DatagenConfig.max_points of the capture), not
         # the network's subsample: inference counts at that density (ncd_evidence_points)
-        cloud = PointIndex(arrays["points"].astype(np.float64)) if model.cfg.ncd_evidence else None
+        cloud = model.evidence_cloud(arrays["points"], rng) if model.cfg.ncd_evidence else None
         logits = model.ncd(fields, g, cloud)
         out["collision"] = F.binary_cross_entropy_with_logits(logits, free)
         with torch.no_grad():

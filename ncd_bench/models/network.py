@@ -335,7 +335,7 @@ class NCDGraspNet(nn.Module):
         t3 = time.perf_counter()
         timings["operation"] = t3 - t2
         if use_ncd:
-            cloud = self._evidence_cloud(points, rng) if self.cfg.ncd_evidence else None
+            cloud = self.evidence_cloud(points, rng) if self.cfg.ncd_evidence else None
             with decoder_precision(cfg.ncd_bf16):
                 f = torch.sigmoid(self.ncd(fields, cand_g, cloud))
             if cfg.refine_steps > 0:
@@ -365,11 +365,15 @@ class NCDGraspNet(nn.Module):
             timings,
         )
 
-    def _evidence_cloud(self, points: np.ndarray, rng: np.random.Generator) -> PointIndex:
+    def evidence_cloud(
+        self, points: np.ndarray, rng: np.random.Generator | None = None
+    ) -> PointIndex:
         """The cloud the evidence counts: the fused cloud (not the network's subsample), cut to
-        ``ncd_evidence_points`` as the training shards were (``DatagenConfig.max_points``)."""
+        ``ncd_evidence_points`` as the training shards were (``DatagenConfig.max_points``;
+        ``rng``: the subsample's draw, a fixed seed when None)."""
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         if len(pts) > self.cfg.ncd_evidence_points:
+            rng = rng if rng is not None else np.random.default_rng(0)
             keep = rng.choice(len(pts), self.cfg.ncd_evidence_points, replace=False)
             pts = pts[np.sort(keep)]
         return PointIndex(pts)

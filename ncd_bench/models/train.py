@@ -34,7 +34,6 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from ncd_bench.collision import PointIndex
 from ncd_bench.config import ConfigError, differing_keys, from_dict, plain_data
 from ncd_bench.datagen import MANIFEST_NAME, load_shard
 from ncd_bench.exceptions import NcdBenchError
@@ -250,7 +249,7 @@ def _validate(
         pts = torch.from_numpy(arrays["points"].astype(np.float32)).to(device)
         nrm = torch.from_numpy(arrays["normals"].astype(np.float32)).to(device)
         fields = model.fields(pts, nrm)
-        cloud = PointIndex(arrays["points"].astype(np.float64)) if cfg.model.ncd_evidence else None
+        cloud = model.evidence_cloud(arrays["points"]) if cfg.model.ncd_evidence else None
         for prefix, pairs in decisions.items():
             if f"{prefix}_grasps" not in arrays:
                 continue
