@@ -69,6 +69,7 @@ __all__ = [
     "grasp_collisions_torch",
     "grown_gsr",
     "gsr_counts",
+    "gsr_counts_grown",
     "gsr_counts_torch",
     "housing_collisions",
     "housing_region",
@@ -1103,6 +1104,78 @@ def grown_gsr(grasps: GraspBatch, spec: GripperSpec, grow: float) -> tuple[Grasp
         approach_distance=spec.approach_distance + 2 * grow,
     )
     return GraspBatch.from_array(a), grown
+
+
+def gsr_counts_grown(
+    points: PointIndex | npt.ArrayLike,
+    grasps: GraspBatch | npt.ArrayLike,
+    grows: tuple[float, ...],
+    spec: GripperSpec = ROBOTIQ_2F85,
+    *,
+    method: Method = "auto",
+) -> GsrCounts:
+    """:func:`gsr_counts` of the GSR grown by each of ``grows`` [m] (:func:`grown_gsr`), in one
+    pass: ``(M, K)`` int64 ``collisions`` and ``closing``, column k for ``grows[k]``.
+
+    The work is planned (culled) once for the largest growth, whose region holds every smaller
+    one, and each point is mapped once into that region's scaled frame, where every growth's
+    faces are planes at thresholds: ``|X| <= 1 - (G - g) / h_x``, ``|Y| <= hy_g / hy_G``,
+    ``|Z| < hz_g / hz_G`` for the box and ``X > 1 - (L + G - g) / h_x``, ``|Y| < (w_g / 2) / hy_G``
+    for the closing region (``G`` the largest growth, ``h``/``hy``/``hz`` half extents). So it
+    gives the counts of ``len(grows)`` calls of :func:`gsr_counts`, except for points within
+    round-off (~1e-16 m) of a face, in a fraction of their time.
+    """
+    _check_method(method)
+    grows = tuple(float(g) for g in grows)
+    if not grows or not all(np.isfinite(grows)):
+        raise ValueError(f"grows must be a non-empty tuple of finite growths, got {grows}")
+    cloud, batch = _as_cloud(points), _as_batch(grasps)
+    m, n, k = len(batch), len(cloud), len(grows)
+    if m == 0 or n == 0:
+        return GsrCounts(np.zeros((m, k), np.int64), np.zeros((m, k), np.int64))
+    top = max(grows)
+    big, big_spec = grown_gsr(batch, spec, top)
+    r = big.rotations()
+    maps, _, _ = _scaled_frames(r, big.centers, big.widths, big.depths, big_spec)
+    plan, plan_points, index = _make_plan(cloud, r, big, big_spec, method, _BATCH_PAIRS, maps)
+    half_x = (big_spec.finger_length + big_spec.base_depth + big_spec.approach_distance) / 2
+    half_y_top = big.widths / 2 + big_spec.finger_width
+    x_lim, z_lim, cx, y_lim, cy = [], [], [], [], []
+    for g in grows:
+        w_g = np.maximum(batch.widths - 2 * g, 0.0)
+        x_lim.append(1.0 - (top - g) / half_x)
+        z_lim.append((spec.height / 2 + g) / (big_spec.height / 2))
+        cx.append(1.0 - (spec.finger_length + top - g) / half_x)
+        y_lim.append(np.append((w_g / 2 + spec.finger_width + 2 * g) / half_y_top, 0.0))
+        cy.append(np.append((w_g / 2) / half_y_top, 0.0))
+    maps = np.concatenate([maps, np.zeros((1, 3, 4))])
+    axes_maps = tuple(np.ascontiguousarray(maps[:, j]) for j in range(3))
+    if index is not None:
+        points_h = index.points_h
+    else:
+        points_h = np.ones((4, n + 1))
+        points_h[:3, :n] = plan_points.T
+        points_h[:, n] = np.nan
+    outer = np.zeros((k, m + 1), np.int64)  # slot M collects the padding grasps' counts
+    closing = np.zeros((k, m + 1), np.int64)
+    for job in plan:
+        gi, pi = job.grasp_index, job.point_index
+        ph = np.take(points_h, pi, axis=1).transpose(1, 0, 2)  # (B, 4, Nt)
+        x, y, z = (np.matmul(np.take(a, gi, axis=0), ph) for a in axes_maps)
+        np.abs(y, out=y)
+        np.abs(z, out=z)
+        ax = np.abs(x)
+        flat = gi.ravel()
+        for j in range(k):
+            box = np.less_equal(ax, x_lim[j])
+            box &= np.less_equal(y, np.take(y_lim[j], gi)[:, :, None])
+            box &= np.less(z, z_lim[j])
+            inner = np.greater(x, cx[j])
+            inner &= np.less(y, np.take(cy[j], gi)[:, :, None])
+            inner &= box
+            np.add.at(outer[j], flat, _row_counts(box).ravel())
+            np.add.at(closing[j], flat, _row_counts(inner).ravel())
+    return GsrCounts((outer[:, :m] - closing[:, :m]).T.copy(), closing[:, :m].T.copy())
 
 
 def housing_region(

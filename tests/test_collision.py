@@ -15,6 +15,7 @@ from ncd_bench.collision import (
     grasp_collisions_torch,
     grown_gsr,
     gsr_counts,
+    gsr_counts_grown,
     gsr_counts_torch,
 )
 from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
@@ -239,6 +240,30 @@ def test_paths_equal_brute_force(seed: int, n_points: int, m: int) -> None:
         np.testing.assert_array_equal(coll.numpy(), ref_gsr, err_msg=method)
         np.testing.assert_array_equal(clos.numpy(), ref_closing, err_msg=method)
     np.testing.assert_array_equal(grasp_collisions_torch(t_points, t_grasps).numpy(), ref_gsr)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_counts_of_several_growths_in_one_pass_equal_one_call_each(seed: int) -> None:
+    # Widths below 2 g (closing region gone when grown) and shrinking included.
+    points, grasps = random_scene(seed, 4000, 150)
+    grows = (-0.004, -0.001, 0.0, 0.002, 0.03)
+    index = PointIndex(points)
+    for method in ("culled", "dense"):
+        got = gsr_counts_grown(
+            index if method == "culled" else points, grasps, grows, method=method
+        )
+        assert got.collisions.shape == got.closing.shape == (len(grasps), len(grows))
+        for k, g in enumerate(grows):
+            want = gsr_counts(points, *grown_gsr(grasps, ROBOTIQ_2F85, g), method=method)
+            np.testing.assert_array_equal(got.collisions[:, k], want.collisions, err_msg=f"{g}")
+            np.testing.assert_array_equal(got.closing[:, k], want.closing, err_msg=f"{g}")
+        assert got.collisions[:, 1:].sum() > 0 and got.closing.sum() > 0
+    empty = gsr_counts_grown(np.zeros((0, 3)), grasps, grows)
+    assert empty.collisions.shape == (len(grasps), len(grows)) and not empty.collisions.any()
+    with pytest.raises(ValueError, match="grows"):
+        gsr_counts_grown(points, grasps, ())
+    with pytest.raises(ValueError, match="grows"):
+        gsr_counts_grown(points, grasps, (float("nan"),))
 
 
 def test_dense_grasp_clusters_and_long_candidate_lists() -> None:

@@ -18,8 +18,8 @@ which keeps ``f`` cheap and differentiable in ``G`` (the keypoints move with ``G
 the decoder also reads, per grasp, ``log(1 + n_k)`` and ``log(1 + c_k)`` with ``n_k`` the
 observed points inside the grasp's GSR grown by ``g_k`` on every face and ``c_k`` those in its
 closing region between the fingers (:func:`observed_evidence`, the exact counting of
-:mod:`ncd_bench.collision` on the fused cloud at the training clouds' density, which gives both
-in one pass). The 1 cm fields blur the millimetres where the detector's candidates are decided
+:mod:`ncd_bench.collision` on the fused cloud at the training clouds' density, all growths and
+both counts in one pass). The 1 cm fields blur the millimetres where the detector's candidates are decided
 (a fingertip grazing its target); the counts carry them. They are a function of ``G`` but not
 differentiable in it (``ncd-refine`` moves grasps through the other inputs only). Their decoder
 weights start at zero when a stage starts from paper-NCD weights
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ncd_bench.collision import PointIndex, grown_gsr, gsr_counts
+from ncd_bench.collision import PointIndex, gsr_counts_grown
 from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch, rotations_torch
 from ncd_bench.gripper import (
     DEPTH_RANGE,
@@ -161,13 +161,12 @@ def observed_evidence(
 ) -> torch.Tensor:
     """``(M, 2 len(grows))`` float32: per growth ``g_k`` [m] (< 0: shrunk), ``log(1 + n_k)``
     and ``log(1 + c_k)``, ``n_k`` the points of ``cloud`` in each grasp's GSR grown by ``g_k``
-    on every face and ``c_k`` those in its closing region (exact counts, one pass per growth)."""
+    on every face and ``c_k`` those in its closing region (exact counts of all growths in one
+    pass, :func:`~ncd_bench.collision.gsr_counts_grown`)."""
     batch = GraspBatch.from_array(grasps.detach().cpu().double().numpy())
-    counts = []
-    for g in grows:
-        c = gsr_counts(cloud, *grown_gsr(batch, ROBOTIQ_2F85, g))
-        counts += [c.collisions, c.closing]
-    out = torch.from_numpy(np.log1p(np.stack(counts, axis=1)).astype(np.float32))
+    c = gsr_counts_grown(cloud, batch, grows, ROBOTIQ_2F85)
+    counts = np.stack([c.collisions, c.closing], axis=2).reshape(len(batch), -1)  # n_0, c_0, ...
+    out = torch.from_numpy(np.log1p(counts).astype(np.float32))
     return out.to(grasps.device)
 
 
