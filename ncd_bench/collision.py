@@ -889,6 +889,24 @@ def _kernel_numpy(
     return _row_counts(outer), _row_counts(closing)
 
 
+def _kernel_operands(
+    maps: npt.NDArray[np.float64],
+    plan_points: npt.NDArray[np.float64],
+    index: _CloudIndex | None,
+) -> tuple[tuple[npt.NDArray[np.float64], ...], npt.NDArray[np.float64]]:
+    """:func:`_kernel_numpy`'s ``axes_maps`` (X, Y, Z rows with a padding grasp row) and
+    ``points_h`` (homogeneous points with a NaN padding column) for a plan's maps and points."""
+    maps = np.concatenate([maps, np.zeros((1, 3, 4))])
+    axes_maps = tuple(np.ascontiguousarray(maps[:, k]) for k in range(3))
+    if index is not None:
+        return axes_maps, index.points_h
+    n = len(plan_points)
+    points_h = np.ones((4, n + 1))
+    points_h[:3, :n] = plan_points.T
+    points_h[:, n] = np.nan
+    return axes_maps, points_h
+
+
 def _run_numpy(
     cloud: PointIndex | npt.NDArray[np.float64],
     grasps: GraspBatch,
@@ -901,15 +919,8 @@ def _run_numpy(
     r = grasps.rotations()
     maps, kappa_y, kappa_x = _scaled_frames(r, grasps.centers, grasps.widths, grasps.depths, spec)
     plan, plan_points, index = _make_plan(cloud, r, grasps, spec, method, _BATCH_PAIRS, maps)
-    maps = np.concatenate([maps, np.zeros((1, 3, 4))])
-    axes_maps = tuple(np.ascontiguousarray(maps[:, k]) for k in range(3))
+    axes_maps, points_h = _kernel_operands(maps, plan_points, index)
     kappa_y = np.append(kappa_y, 0.0)
-    if index is not None:
-        points_h = index.points_h
-    else:
-        points_h = np.ones((4, n + 1))
-        points_h[:3, :n] = plan_points.T
-        points_h[:, n] = np.nan
     # Slot M collects the padding grasps' counts and is dropped.
     outer = np.zeros(m + 1, np.int64)
     closing = np.zeros(m + 1, np.int64)
@@ -1148,14 +1159,7 @@ def gsr_counts_grown(
         cx.append(1.0 - (spec.finger_length + top - g) / half_x)
         y_lim.append(np.append((w_g / 2 + spec.finger_width + 2 * g) / half_y_top, 0.0))
         cy.append(np.append((w_g / 2) / half_y_top, 0.0))
-    maps = np.concatenate([maps, np.zeros((1, 3, 4))])
-    axes_maps = tuple(np.ascontiguousarray(maps[:, j]) for j in range(3))
-    if index is not None:
-        points_h = index.points_h
-    else:
-        points_h = np.ones((4, n + 1))
-        points_h[:3, :n] = plan_points.T
-        points_h[:, n] = np.nan
+    axes_maps, points_h = _kernel_operands(maps, plan_points, index)
     outer = np.zeros((k, m + 1), np.int64)  # slot M collects the padding grasps' counts
     closing = np.zeros((k, m + 1), np.int64)
     for job in plan:
