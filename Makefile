@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast bench bench-test results figures lint clean train train-families-ycb eval-ncd
+.PHONY: setup test test-fast bench bench-test results figures lint clean train train-families-ycb train-families-ycb-finetune eval-ncd
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -74,6 +74,23 @@ train-families-ycb: $(STAMP)
 	$(VENV)/bin/ncd-bench datagen train_families --scenes $(FAMILIES_SCENES) --out $(FY_DATA)/families --workers 2
 	$(VENV)/bin/ncd-bench datagen train_ycb --scenes $(YCB_SCENES) --out $(FY_DATA)/ycb --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/families_ycb/stage1.yaml --resume
+
+# Second candidate recipe (issue 19, docs/generalization.md): the shipped weights trained further
+# on the same corpus (FY_FAMILIES_SCENES families scenes, FY_YCB_SCENES of the YCB seen split)
+# with the third stage's losses, NCD's pairs half from the shipped detector's own mined candidates
+# (tasks/train/families_ycb/finetune.yaml) -> runs/families_ycb/finetune/model.pt. Resumable.
+FY_FAMILIES_SCENES ?= 160
+FY_YCB_SCENES ?= 60
+train-families-ycb-finetune: $(STAMP)
+	@if [ -d "$(YCB_DIR)" ]; then echo "YCB: importing the local copy $(YCB_DIR)"; \
+		$(VENV)/bin/ncd-bench assets import-ycb $(YCB_DIR); \
+	else echo "YCB: $(YCB_DIR) not found, downloading the official archives"; \
+		$(VENV)/bin/ncd-bench assets fetch-ycb; fi
+	$(VENV)/bin/ncd-bench datagen train_families --scenes $(FY_FAMILIES_SCENES) --out $(FY_DATA)/families --workers 2
+	$(VENV)/bin/ncd-bench datagen train_ycb --scenes $(FY_YCB_SCENES) --out $(FY_DATA)/ycb --workers 2
+	$(VENV)/bin/ncd-bench mine --data $(FY_DATA)/families --out $(FY_DATA)/families-mined --workers 2
+	$(VENV)/bin/ncd-bench mine --data $(FY_DATA)/ycb --out $(FY_DATA)/ycb-mined --workers 2
+	$(VENV)/bin/ncd-bench train tasks/train/families_ycb/finetune.yaml --resume
 
 # Regenerates the shipped weights (ncd_procedural*.pt) from scratch: training data of tasks/train_scenes.yaml (the
 # real-robot table's piles over the whole object set, its non-novel objects only), then two
