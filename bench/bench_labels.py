@@ -28,7 +28,9 @@ import numpy as np  # noqa: E402
 from ncd_bench import labels as lab  # noqa: E402
 from ncd_bench.collision import grasp_collides  # noqa: E402
 from ncd_bench.config import load_task  # noqa: E402
+from ncd_bench.label_candidates import scene_candidates  # noqa: E402
 from ncd_bench.scene import generate_scene, resolve_object_set  # noqa: E402
+from ncd_bench.scene_collision import SceneCollider, empty_on_objects  # noqa: E402
 
 
 def label_timed(
@@ -39,13 +41,13 @@ def label_timed(
     Same calls in the same order as ``label_scene``, so the labels are identical to it.
     """
     t0 = time.perf_counter()
-    grasps, mu = lab.scene_candidates(geometry, cfg, rng)
+    grasps, mu = scene_candidates(geometry, cfg, rng)
     t1 = time.perf_counter()
     parts = geometry._collision_parts(cfg.collision_spacing, cfg.table_margin, cfg.collision_seed)
-    collision = lab._collides(parts, geometry.table_z, grasps, cfg.spec)
+    collision = SceneCollider(parts, geometry.table_z, cfg.spec)(grasps)
     t2 = time.perf_counter()
     hint = lab._mesh_index(geometry, grasps)
-    empty = lab._empty(parts, grasps, cfg.spec, cfg.empty_min_points, hint)
+    empty = empty_on_objects(parts, grasps, cfg.spec, cfg.empty_min_points, hint)
     t3 = time.perf_counter()
     times = dict(candidates=t1 - t0, collision=t2 - t1, empty=t3 - t2, total=t3 - t0)
     times["points"] = float(sum(len(p) for p in parts.objects) + len(parts.table))

@@ -71,7 +71,8 @@ def run_drop(job: dict[str, Any]) -> list[dict[str, Any]]:
     """Label one single-object scene and execute a sample of its labelled grasps."""
     from ncd_bench.config import load_task
     from ncd_bench.grasp_trials import run_trials
-    from ncd_bench.labels import LabelConfig, label_scene
+    from ncd_bench.label_config import LabelConfig
+    from ncd_bench.labels import label_scene
     from ncd_bench.object_fit import single_object_task
     from ncd_bench.scene import generate_scene
 

@@ -1,7 +1,7 @@
 """Draw the Grasp Safety Region in the grasp frame: ``docs/gsr.png``.
 
 Top view (x-y, the closing plane) and side view (x-z) of the GSR volumes of
-``ncd_bench.collision`` for the default 2F-85 spec and an example grasp, with every dimension
+``ncd_bench.gsr`` for the default 2F-85 spec and an example grasp, with every dimension
 labelled. All sizes come from ``ncd_bench.gripper``.
 
 Usage::

@@ -11,54 +11,17 @@ objects never appear in training data, evaluation scenes may contain them. Per s
    policy sees. At most ``max_points`` of its points are kept (uniform random subsample).
 2. **Analytic grasp labels** on the ground-truth meshes: :func:`~ncd_bench.labels.label_scene`
    with ``DatagenConfig.labels`` (per candidate: min-mu, collision, empty, object id).
-3. **Per observed point** (definitions, with ``d_k(p)`` the exact distance from point ``p`` to
-   object mesh ``k`` and ``d_T(p) = |p_z - table_z|`` the distance to the table plane):
-
-   * ``objectness = min_k d_k(p) <= objectness_distance (3 mm)`` and ``min_k d_k(p) < d_T(p)``
-     (on an object, not on the table next to it);
-   * ``point_object_id`` = the id of the nearest object where ``objectness``, else -1 (table,
-     background, or noise farther than 3 mm from every object);
-   * ``graspness`` (GSNet-style), for a point ``p`` of object ``k``: among the analytic
-     candidates of object ``k`` whose **grasp point** lies within ``graspness_radius`` (1 cm) of
-     ``p``, the fraction that is *good* at ``mu <= graspness_mu`` (0.6): force closure at 0.6
-     (``0 < label_mu <= 0.6``), collision-free and not empty (``GraspLabels.good(0.6)``). 0 when
-     no candidate is that close, and 0 on non-object points. The grasp point of a candidate
-     (``label_grasp_points``) is where its approach axis enters the object: the first surface
-     crossing of the line ``x - t v`` (``t > 0``) from the centre ``x``, which lies inside the
-     object (the middle of the chord the fingers close on). That is the surface point the
-     gripper approaches, the point GSNet attaches graspness to.
-
-4. **NCD pairs** ``(G, C(P, G) > 0)``, labelled with the exact collision function
-   (:func:`~ncd_bench.collision.grasp_collisions`, threshold 0) on the **complete** scene
-   geometry :meth:`~ncd_bench.labels.SceneGeometry.collision_points` (full object meshes and the
-   table top, ``ncd_table_margin`` around the objects), never on the partial observed cloud:
-
-   * *surface grasps* around the observed cloud: a seed point ``p`` with outward normal ``n``
-     (an object point, ``objectness``, with probability ``object_seed_fraction``, else any point),
-     the approach ``v`` uniform in a cone around the inward normal ``-n`` (half-angle
-     ``normal_cone`` or, with probability ``cone_fraction``, ``approach_cone``; an approach from
-     below the table, ``v_z > max_approach_z``, is mirrored to ``v_z -> -v_z``), ``phi`` uniform
-     in ``[0, pi)``, ``w`` uniform in ``width_range``, ``d`` uniform in ``depth_range``, and the
-     centre ``x = p - s n`` with ``s`` uniform in ``center_offset_range`` (jittered along the
-     normal). Nearly all such grasps collide in clutter (about 98%), so candidates are drawn in
-     rounds of ``ncd_round`` until half the surface pairs are free (or ``ncd_max_candidates``
-     were drawn), and the colliding ones are subsampled to balance the classes. Both classes
-     come from the same proposal, so the balance only changes the class prior.
-   * *hard near-misses*: the analytic labels' collision-free grasps (topped up with free surface
-     grasps when there are fewer than ``near_miss_min_seeds``), each moved along a random
-     direction of (position, rotation about the centre, width, depth) with units
-     ``near_miss_step`` m / ``near_miss_step_rad`` rad per unit: at ``0.5, 1, 2, ... ,
-     near_miss_max_units`` units until the label flips, then bisected to within
-     ``near_miss_resolution`` units. The pair on both sides of the flip (the last free and the
-     first colliding grasp, a fraction of a mm / degree apart, a few mm / degrees from the seed)
-     is kept; walks that never flip are dropped. Near-misses are exactly balanced.
-
-   A grasp is kept only if its label also holds with the GSR grown (free) or shrunk
-   (colliding) by ``label_margin`` (1 um) on every face: no scene point within round-off of a
-   face, so any exact kernel (float32 ones included) agrees. Together ``ncd_pairs`` grasps,
-   about 50/50 (``near_miss_fraction`` of them near-misses), shuffled. Every grasp is rounded
-   to float32 *before* it is labelled, so the stored labels are exact for the stored grasps.
-   Angles of near-misses are reduced to ``[0, pi)`` (``phi + pi`` swaps the fingers: same GSR).
+3. **Per observed point** (:mod:`ncd_bench.point_labels`): ``objectness`` (within
+   ``objectness_distance`` of an object mesh, and nearer to it than to the table plane),
+   ``point_object_id`` (that object's id, else -1) and GSNet-style ``graspness`` (the fraction of
+   good analytic candidates among those whose grasp point, ``label_grasp_points``, lies within
+   ``graspness_radius``).
+4. **NCD pairs** ``(G, C(P, G) > 0)`` (:mod:`ncd_bench.ncd_pairs`), labelled with the exact
+   collision function on the **complete** scene geometry, never on the partial observed cloud:
+   surface grasps around the observed cloud and hard near-misses walked from the labels'
+   collision-free grasps until the label flips, each kept only when its label also holds
+   ``label_margin`` inside the GSR's faces; ``ncd_pairs`` grasps, about 50/50, shuffled, rounded
+   to float32 before they are labelled.
 
 Shard ``scene_{i:05d}.npz`` (sizes and times in ``docs/datagen.md``); flags are uint8
 (1 = true), ids int32, everything else float32:
@@ -89,7 +52,9 @@ npz before its json, so a json that names an npz with the right size and hash ma
 shard: a rerun with ``resume`` skips those and redoes missing, truncated or corrupt ones. Scenes
 are independent, seeded jobs, so the data do not depend on ``workers``.
 
-This module makes the data. Reading them back (the layout, :class:`DatagenConfig`, the seeds and
+This module drives the data: one scene's shard (:func:`generate_scene_data`) and the folder
+(:func:`generate_dataset`). The per-point labels and the NCD pairs, which need no simulator, are
+:mod:`ncd_bench.point_labels`'s and :mod:`ncd_bench.ncd_pairs`'s. Reading the data back (the layout, :class:`DatagenConfig`, the seeds and
 :func:`fingerprint`, :func:`load_shard`, :class:`GraspSceneDataset`) is :mod:`ncd_bench.shards`'s,
 which imports no simulator, so training does not depend on the executor; a shard's scene rebuilt
 (:func:`shard_scene`, :func:`shard_collision_points`, :func:`shard_reference`) and the training
@@ -99,7 +64,6 @@ task and pool are :mod:`ncd_bench.shard_scenes`'s. Both are re-exported here.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import as_completed
@@ -108,13 +72,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from ncd_bench.assets import ObjectAsset
 from ncd_bench.assets.pipeline import file_sha256
-from ncd_bench.collision import grasp_collisions, grown_gsr
 from ncd_bench.config import (
     TaskConfig,
     load_task,
@@ -124,7 +84,6 @@ from ncd_bench.exceptions import (
     SimulationError,
     UnreachableError,
 )
-from ncd_bench.grasp import GRASP_ARRAY_LEN, GraspBatch
 from ncd_bench.grasp_trials import (
     TRIAL_LIFTED,
     TRIAL_UNREACHABLE,
@@ -132,17 +91,12 @@ from ncd_bench.grasp_trials import (
     sample_trial_candidates,
     trial_code,
 )
-from ncd_bench.gripper import ROBOTIQ_2F85, GripperSpec
 from ncd_bench.io_utils import atomic_path
-from ncd_bench.labels import (
-    GraspLabels,
-    SceneGeometry,
-    gsr_lowest_z,
-    label_scene,
-)
+from ncd_bench.labels import label_scene
+from ncd_bench.ncd_pairs import scene_ncd_pairs
 from ncd_bench.perception import Camera
+from ncd_bench.point_labels import label_grasp_points, point_labels
 from ncd_bench.process_pool import spawn_pool
-from ncd_bench.proximity import distances_within, line_hits
 from ncd_bench.scene import SceneGenerationError, generate_scene
 from ncd_bench.shard_scenes import (
     ShardReference,
@@ -181,10 +135,7 @@ __all__ = [
     "SceneData",
     "generate_dataset",
     "generate_scene_data",
-    "label_grasp_points",
     "load_shard",
-    "point_labels",
-    "sample_surface_grasps",
     "scene_seed",
     "ShardReference",
     "shard_collision_points",
@@ -198,503 +149,9 @@ __all__ = [
     "fingerprint",
 ]
 
-FloatArray = npt.NDArray[np.float64]
-F32Array = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
-
-# Nested random subsets (fractions of the points) of the exact collision test: nearly every
-# surface grasp collides, and a point of a subset in the GSR settles it with a fraction of the
-# work. The last level is all points, so the result is exactly C(P, G) > 0.
-_COLLISION_LEVELS = (1 / 16, 1 / 4, 1.0)
-# "At or below the table top" [m]: far above the collision kernel's ~1e-16 m round-off, far below
-# any point spacing, so skipping those points for grasps above it stays exact.
-_TABLE_EPS = 1e-9
-# How far along the approach axis the grasp point of a label can lie from its centre [m]: the
-# centre is at most finger_length below the surface and half the stroke to the side.
-_GRASP_POINT_REACH = 0.1
-# Candidates whose approach axis lines agree to this [m and unit-vector components] share one
-# line cast (label_grasp_points).
-_LINE_KEY_RESOLUTION = 1e-7
-# Near-miss walks are drawn with this much slack for walks that never flip.
-_WALK_SLACK = 1.5
-_MAX_WALK_ROUNDS = 8
-# And the physics trials' stream from the others (added later; the others stay as they were).
+# The physics trials' random stream, apart from the others (added later; the others stay as
+# they were).
 _TRIAL_TAG = 0x7121A1
-
-
-# --- the exact collision labels --------------------------------------------------------------
-
-
-class _ExactCollider:
-    """``C(P, G) > 0`` on a fixed point set, exactly, with two shortcuts that change no result.
-
-    * Nested random subsets: a point of a subset in the GSR settles a grasp as colliding with a
-      fraction of the work (nearly all surface grasps collide); the last level is all points.
-    * Table points: the points at or below the table top (the table grid, most of the scene's
-      points) are only tested for grasps whose GSR reaches down to the table top, which is a
-      purely geometric bound, so it is exact whatever object a point belongs to.
-    """
-
-    def __init__(
-        self,
-        points: FloatArray,
-        table_z: float,
-        rng: np.random.Generator,
-        spec: GripperSpec = ROBOTIQ_2F85,
-    ) -> None:
-        # A random order makes every prefix a uniform subset.
-        pts = rng.permutation(np.asarray(points, np.float64).reshape(-1, 3))
-        low = pts[:, 2] <= table_z + _TABLE_EPS
-        self.upper = np.ascontiguousarray(pts[~low])
-        self.low = np.ascontiguousarray(pts[low])
-        self.table_z = float(table_z)
-        self.spec = spec
-        self.evaluated = 0
-
-    def __call__(self, grasps: F32Array, grow: float = 0.0) -> BoolArray:
-        """``C(P, G) > 0`` of ``(M, 9)`` grasps, the GSR grown by ``grow`` [m] (< 0: shrunk)."""
-        batch, spec = grown_gsr(
-            GraspBatch.from_array(np.asarray(grasps, np.float64)), self.spec, grow
-        )
-        hit = np.zeros(len(batch), dtype=bool)
-        self.evaluated += len(batch)
-        if len(batch) == 0:
-            return hit
-        reaches_table = gsr_lowest_z(batch, spec) <= self.table_z + _TABLE_EPS
-        for frac in _COLLISION_LEVELS:
-            for pts, only_reaching in ((self.upper, False), (self.low, True)):
-                # Only grasps still undecided *now*: assigning a later test's result to a grasp
-                # that an earlier one found colliding would clear its hit.
-                todo = np.flatnonzero(~hit & reaches_table if only_reaching else ~hit)
-                if len(todo) == 0 or len(pts) == 0:
-                    continue
-                sub = pts[: math.ceil(len(pts) * frac)]
-                hit[todo] |= grasp_collisions(sub, batch[todo], spec) > 0
-        return hit
-
-    def unambiguous(self, grasps: F32Array, colliding: bool, margin: float) -> BoolArray:
-        """Grasps whose label ``colliding`` also holds ``margin`` inside the GSR's faces.
-
-        A colliding grasp must still collide with the GSR shrunk by ``margin``, a free one stay
-        free with it grown by ``margin``: no point lies within ``margin`` of a face, so no
-        round-off of any collision kernel (float32 ones included) can flip the label.
-        """
-        if colliding:
-            return self(grasps, -margin)
-        return ~self(grasps, margin)
-
-
-# --- per-point labels ------------------------------------------------------------------------
-
-
-def label_grasp_points(geometry: SceneGeometry, labels: GraspLabels) -> FloatArray:
-    """Where each candidate's approach axis enters its object (module docstring, step 3).
-
-    Returns:
-        ``(M, 3)`` world points; a candidate whose axis finds no surface (not expected: the
-        centre lies inside the object) keeps its centre.
-    """
-    grasps = labels.grasps
-    out = np.array(grasps.centers, dtype=np.float64)
-    if len(grasps) == 0:
-        return out
-    r = grasps.rotations()
-    for oid, mesh in zip(geometry.object_ids, geometry.meshes, strict=True):
-        sel = np.flatnonzero(grasps.object_ids == oid)
-        if len(sel) == 0:
-            continue
-        # Candidates that differ only in angle or depth share their approach axis: cast each
-        # distinct axis line once (a 16k-face scan took a minute a scene otherwise).
-        axis = r[sel, :, 0]
-        along = np.einsum("ij,ij->i", out[sel], axis)
-        foot = out[sel] - along[:, None] * axis
-        key = np.round(np.hstack([foot, axis]) / _LINE_KEY_RESOLUTION).astype(np.int64)
-        _, first, line_of = np.unique(key, axis=0, return_index=True, return_inverse=True)
-        line_of = line_of.reshape(-1)
-        shift = along - along[first][line_of]  # centre = line origin + shift * axis
-        ref = sel[first]
-        hit_line, hit_t = line_hits(
-            mesh, out[ref], axis[first], _GRASP_POINT_REACH + float(np.abs(shift).max())
-        )
-        # Pair every candidate with its line's hits; t measured from the candidate's centre.
-        order = np.argsort(hit_line, kind="stable")
-        hit_line, hit_t = hit_line[order], hit_t[order]
-        per_line = np.bincount(hit_line, minlength=len(first))
-        line_start = np.cumsum(per_line) - per_line
-        n = per_line[line_of]
-        cand = np.repeat(np.arange(len(sel)), n)
-        hit = line_start[line_of][cand] + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
-        t = hit_t[hit] - shift[cand]
-        behind = (t < 0) & (t >= -_GRASP_POINT_REACH)
-        best = np.full(len(sel), -np.inf)
-        np.maximum.at(best, cand[behind], t[behind])
-        ok = np.isfinite(best)
-        out[sel[ok]] += best[ok, None] * r[sel[ok], :, 0]
-    return out
-
-
-def _object_distances(points: FloatArray, geometry: SceneGeometry, limit: float) -> FloatArray:
-    """``(N, K)`` exact distance to each object mesh, ``inf`` where it exceeds ``limit``."""
-    dist = np.full((len(points), len(geometry.meshes)), np.inf)
-    for k, mesh in enumerate(geometry.meshes):
-        lo, hi = mesh.bounds[0] - limit, mesh.bounds[1] + limit
-        near = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
-        if len(near) == 0:
-            continue
-        dist[near, k] = distances_within(mesh, points[near], limit)
-    return dist
-
-
-def point_labels(
-    points: npt.ArrayLike,
-    geometry: SceneGeometry,
-    labels: GraspLabels,
-    grasp_points: FloatArray,
-    cfg: DatagenConfig,
-) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int32], F32Array]:
-    """Objectness, object id and graspness of observed points (module docstring, step 3).
-
-    Args:
-        points: ``(N, 3)`` observed points.
-        geometry: The scene's true geometry.
-        labels: Its analytic labels.
-        grasp_points: ``(M, 3)`` the labels' grasp points (:func:`label_grasp_points`).
-        cfg: Distances and the friction level.
-
-    Returns:
-        ``(objectness, point_object_id, graspness)``: uint8, int32 and float32 ``(N,)``.
-    """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    n = len(p)
-    object_id = np.full(n, -1, dtype=np.int32)
-    graspness = np.zeros(n, dtype=np.float32)
-    if n == 0 or not geometry.meshes:
-        return np.zeros(n, dtype=np.uint8), object_id, graspness
-    dist = _object_distances(p, geometry, cfg.objectness_distance)
-    nearest = np.argmin(dist, axis=1)
-    d_obj = dist[np.arange(n), nearest]
-    # On an object and closer to it than to the table plane: a table point beside an object's
-    # base is within 3 mm of the mesh too, but it belongs to the table.
-    objectness = (d_obj <= cfg.objectness_distance) & (d_obj < np.abs(p[:, 2] - geometry.table_z))
-    ids = np.asarray(geometry.object_ids, dtype=np.int32)
-    object_id[objectness] = ids[nearest[objectness]]
-    good = labels.good(cfg.graspness_mu)
-    for oid in ids:
-        pts = np.flatnonzero(object_id == oid)
-        cand = labels.object_ids == oid
-        if len(pts) == 0 or not cand.any():
-            continue
-        total = cKDTree(grasp_points[cand]).query_ball_point(
-            p[pts], cfg.graspness_radius, return_length=True
-        )
-        if not (cand & good).any():
-            continue
-        n_good = cKDTree(grasp_points[cand & good]).query_ball_point(
-            p[pts], cfg.graspness_radius, return_length=True
-        )
-        graspness[pts] = np.where(total > 0, n_good / np.maximum(total, 1), 0.0)
-    return objectness.astype(np.uint8), object_id, graspness
-
-
-# --- NCD grasps ------------------------------------------------------------------------------
-
-
-def _cone(axis: FloatArray, half_angle: FloatArray, rng: np.random.Generator) -> FloatArray:
-    """Unit vectors uniform on the spherical cap of ``half_angle`` around each unit ``axis``."""
-    m = len(axis)
-    cos_t = 1.0 - rng.random(m) * (1.0 - np.cos(half_angle))
-    sin_t = np.sqrt(np.clip(1.0 - cos_t**2, 0.0, None))
-    psi = rng.random(m) * (2 * np.pi)
-    helper = np.where(
-        np.abs(axis[:, [0]]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]])
-    )
-    u = np.cross(axis, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    w = np.cross(axis, u)
-    side = np.cos(psi)[:, None] * u + np.sin(psi)[:, None] * w
-    return cos_t[:, None] * axis + sin_t[:, None] * side
-
-
-def sample_surface_grasps(
-    points: npt.ArrayLike,
-    normals: npt.ArrayLike,
-    object_mask: npt.ArrayLike,
-    n: int,
-    cfg: DatagenConfig,
-    rng: np.random.Generator,
-) -> F32Array:
-    """Grasps around an observed cloud (module docstring, step 4, surface grasps).
-
-    Args:
-        points: ``(N, 3)`` observed points.
-        normals: ``(N, 3)`` their outward unit normals.
-        object_mask: ``(N,)`` which points are object points (seed preference).
-        n: Grasps to draw.
-        cfg: The sampling ranges.
-        rng: Randomness.
-
-    Returns:
-        ``(n, 9)`` float32 grasp arrays ``(x, v, phi, w, d)``.
-    """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    if len(p) == 0:
-        raise ValueError("cannot sample grasps around an empty cloud")
-    # Seeds need a normal: fused clouds can hold a few points whose normal is degenerate
-    # (zero TSDF gradient), which would give NaN approach vectors. When every normal is fine,
-    # ``usable`` is the identity and the draws are the same as without this filter.
-    length = np.linalg.norm(nrm, axis=1)
-    usable = np.flatnonzero(length > 0.5)
-    if len(usable) == 0:
-        raise ValueError("cannot sample grasps: no point of the cloud has a normal")
-    on_object = np.flatnonzero(np.asarray(object_mask, dtype=bool) & (length > 0.5))
-    from_objects = rng.random(n) < cfg.object_seed_fraction if len(on_object) else np.zeros(n, bool)
-    seeds = usable[rng.integers(len(usable), size=n)]
-    seeds[from_objects] = on_object[rng.integers(len(on_object), size=int(from_objects.sum()))]
-    p, nrm = p[seeds], nrm[seeds]
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    half = np.where(rng.random(n) < cfg.cone_fraction, cfg.approach_cone, cfg.normal_cone)
-    v = _cone(-nrm, half, rng)
-    # Approaches from below the table top are mirrored: they would only ever hit the table.
-    v[:, 2] = np.where(v[:, 2] > cfg.max_approach_z, -v[:, 2], v[:, 2])
-    s = rng.uniform(*cfg.center_offset_range, size=n)
-    centers = p - s[:, None] * nrm
-    arr = np.column_stack(
-        [
-            centers,
-            v,
-            rng.uniform(0.0, np.pi, size=n),
-            rng.uniform(*cfg.width_range, size=n),
-            rng.uniform(*cfg.depth_range, size=n),
-        ]
-    )
-    return arr.astype(np.float32)
-
-
-@dataclass
-class _SurfacePool:
-    free: F32Array
-    colliding: F32Array
-    drawn: int
-    free_drawn: int
-
-
-def _surface_pool(
-    points: F32Array,
-    normals: F32Array,
-    object_mask: BoolArray,
-    n_free: int,
-    n_colliding: int,
-    collide: _ExactCollider,
-    cfg: DatagenConfig,
-    rng: np.random.Generator,
-) -> _SurfacePool:
-    """Labelled surface grasps: up to ``n_free`` free and ``n_colliding`` colliding ones.
-
-    Rounds stop once both are reached or ``cfg.ncd_max_candidates`` were drawn. Candidates are
-    i.i.d., so keeping the first ones of each class is an unbiased sample of that class. Kept
-    grasps must be unambiguous (``cfg.label_margin``); only the kept ones are checked for it.
-    """
-    free: list[F32Array] = []
-    col: list[F32Array] = []
-    n_f = n_c = drawn = free_drawn = 0
-    while drawn < cfg.ncd_max_candidates and (n_f < n_free or n_c < n_colliding):
-        b = min(cfg.ncd_round, cfg.ncd_max_candidates - drawn)
-        arr = sample_surface_grasps(points, normals, object_mask, b, cfg, rng)
-        hit = collide(arr)
-        drawn += b
-        free_drawn += int((~hit).sum())
-        take_f = arr[~hit][: max(n_free - n_f, 0)]
-        take_c = arr[hit][: max(n_colliding - n_c, 0)]
-        take_f = take_f[collide.unambiguous(take_f, False, cfg.label_margin)]
-        take_c = take_c[collide.unambiguous(take_c, True, cfg.label_margin)]
-        free.append(take_f)
-        col.append(take_c)
-        n_f += len(take_f)
-        n_c += len(take_c)
-    empty = np.zeros((0, GRASP_ARRAY_LEN), dtype=np.float32)
-    return _SurfacePool(
-        np.concatenate([empty, *free]), np.concatenate([empty, *col]), drawn, free_drawn
-    )
-
-
-def _walk_grasps(
-    seeds: FloatArray,
-    rot: FloatArray,
-    direction: FloatArray,
-    t: FloatArray,
-    cfg: DatagenConfig,
-) -> F32Array:
-    """Seeds moved ``t`` units along ``direction`` (3 position, 3 rotation, width, depth)."""
-    step = cfg.near_miss_step
-    centers = seeds[:, 0:3] + (t * step)[:, None] * direction[:, 0:3]
-    turn = Rotation.from_rotvec((t * cfg.near_miss_step_rad)[:, None] * direction[:, 3:6])
-    r = turn.as_matrix() @ rot
-    widths = np.clip(seeds[:, 7] + t * step * direction[:, 6], *cfg.width_range)
-    depths = np.clip(seeds[:, 8] + t * step * direction[:, 7], *cfg.depth_range)
-    arr = GraspBatch.from_rotations(centers, r, widths, depths).to_array()
-    # phi + pi swaps the fingers (same GSR): keep the labels' range [0, pi).
-    arr[:, 6] = np.mod(arr[:, 6], np.pi)
-    return arr.astype(np.float32)
-
-
-def _near_miss_pairs(
-    seeds: F32Array,
-    n_pairs: int,
-    collide: _ExactCollider,
-    cfg: DatagenConfig,
-    rng: np.random.Generator,
-) -> tuple[F32Array, F32Array, int]:
-    """Near-miss pairs (module docstring): ``(free (n, 9), colliding (n, 9), walks)``."""
-    empty = np.zeros((0, GRASP_ARRAY_LEN), dtype=np.float32)
-    if n_pairs <= 0 or len(seeds) == 0:
-        return empty, empty, 0
-    base = GraspBatch.from_array(np.asarray(seeds, dtype=np.float64))
-    base_arr, base_rot = base.to_array(), base.rotations()
-    free_out: list[F32Array] = []
-    col_out: list[F32Array] = []
-    have = walks = 0
-    for _ in range(_MAX_WALK_ROUNDS):
-        if have >= n_pairs:
-            break
-        b = math.ceil((n_pairs - have) * _WALK_SLACK) + 16
-        walks += b
-        pick = rng.integers(len(seeds), size=b)
-        d = rng.normal(size=(b, 8))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        s_arr, s_rot = base_arr[pick], base_rot[pick]
-
-        def at(idx: npt.NDArray[np.int64], t: FloatArray) -> F32Array:
-            return _walk_grasps(s_arr[idx], s_rot[idx], d[idx], t, cfg)  # noqa: B023
-
-        lo = np.zeros(b)
-        hi = np.full(b, np.nan)
-        t = cfg.near_miss_resolution
-        while t <= cfg.near_miss_max_units + 1e-9:
-            idx = np.flatnonzero(np.isnan(hi))
-            if len(idx) == 0:
-                break
-            hit = collide(at(idx, np.full(len(idx), t)))
-            hi[idx[hit]] = t
-            lo[idx[~hit]] = t
-            t *= 2
-        ok = np.flatnonzero(~np.isnan(hi))
-        lo, hi = lo[ok], hi[ok]
-        while True:
-            open_ = np.flatnonzero(hi - lo > cfg.near_miss_resolution + 1e-9)
-            if len(open_) == 0:
-                break
-            mid = (lo[open_] + hi[open_]) / 2
-            hit = collide(at(ok[open_], mid))
-            hi[open_[hit]] = mid[hit]
-            lo[open_[~hit]] = mid[~hit]
-        take = ok[: n_pairs - have]
-        free_out.append(at(take, lo[: len(take)]))
-        col_out.append(at(take, hi[: len(take)]))
-        have += len(take)
-    free, col = np.concatenate([empty, *free_out]), np.concatenate([empty, *col_out])
-    # The labels must hold for the stored (float32) grasps, unambiguously: the walk's ends lie
-    # within a fraction of a millimetre of a GSR face, so some come within round-off of it.
-    margin = cfg.label_margin
-    ok = collide.unambiguous(free, False, margin) & collide.unambiguous(col, True, margin)
-    return free[ok], col[ok], walks
-
-
-@dataclass(frozen=True, eq=False)
-class _NcdData:
-    """NCD grasps with their labels and sources, plus counts and timings for the json."""
-
-    grasps: F32Array
-    collision: npt.NDArray[np.uint8]
-    near_miss: npt.NDArray[np.uint8]
-    counts: dict[str, Any]
-    timings: dict[str, float]
-
-
-def _ncd_pairs(
-    geometry: SceneGeometry,
-    labels: GraspLabels,
-    points: F32Array,
-    normals: F32Array,
-    objectness: npt.NDArray[np.uint8],
-    cfg: DatagenConfig,
-    rngs: Sequence[np.random.Generator],
-) -> _NcdData:
-    """The NCD grasps of one scene (module docstring, step 4), shuffled.
-
-    ``rngs``: the generators of the surface grasps and of the near-miss walks.
-    """
-    rng_surface, rng_walk = rngs
-    t0 = time.perf_counter()
-    lc = cfg.labels
-    full = geometry.collision_points(
-        lc.collision_spacing, table_margin=cfg.ncd_table_margin, seed=lc.collision_seed
-    )
-    collide = _ExactCollider(
-        full, geometry.table_z, np.random.default_rng([lc.collision_seed, STREAM_TAG]), lc.spec
-    )
-    n_pairs = cfg.near_miss_pair_count
-    label_free = labels.grasps.array[~labels.collision].astype(np.float32)
-    # The labels' collision-free grasps seed the walks; rounding to float32 (what is stored)
-    # could in principle move one into collision, so the seeds are re-checked.
-    seeds = label_free[~collide(label_free)] if len(label_free) else label_free
-    n_label_seeds = len(seeds)
-    # A few near-miss pairs end up ambiguous (label_margin) and are dropped; surface grasps of
-    # both classes take their place, so a few more free ones than half are kept at hand.
-    n_free = (cfg.ncd_pairs - 2 * n_pairs) // 2 + math.ceil(0.05 * n_pairs)
-    if n_label_seeds < cfg.near_miss_min_seeds and n_pairs > 0:
-        n_free = max(n_free, cfg.near_miss_min_seeds)
-    surface = _surface_pool(
-        points,
-        normals,
-        objectness.astype(bool),
-        n_free,
-        cfg.ncd_pairs,
-        collide,
-        cfg,
-        rng_surface,
-    )
-    t1 = time.perf_counter()
-    if n_label_seeds < cfg.near_miss_min_seeds:
-        seeds = np.concatenate([seeds, surface.free[: cfg.near_miss_min_seeds - n_label_seeds]])
-    nm_free, nm_col, walks = _near_miss_pairs(seeds, n_pairs, collide, cfg, rng_walk)
-    t2 = time.perf_counter()
-
-    # Whatever the near-misses did not fill goes to the surface grasps, free ones first up to
-    # half of all pairs, so the classes stay as balanced as the free grasps found allow.
-    n_surface = cfg.ncd_pairs - len(nm_free) - len(nm_col)
-    use_free = min(len(surface.free), max(cfg.ncd_pairs // 2 - len(nm_free), 0), n_surface)
-    use_col = min(len(surface.colliding), n_surface - use_free)
-    ncd = np.concatenate([surface.free[:use_free], surface.colliding[:use_col], nm_free, nm_col])
-    ncd_collision = np.concatenate(
-        [
-            np.zeros(use_free, np.uint8),
-            np.ones(use_col, np.uint8),
-            np.zeros(len(nm_free), np.uint8),
-            np.ones(len(nm_col), np.uint8),
-        ]
-    )
-    near_miss = np.concatenate(
-        [np.zeros(use_free + use_col, np.uint8), np.ones(len(nm_free) + len(nm_col), np.uint8)]
-    )
-    order = rng_surface.permutation(len(ncd))
-    ncd, ncd_collision, near_miss = ncd[order], ncd_collision[order], near_miss[order]
-
-    counts = {
-        "ncd_grasps": int(len(ncd)),
-        "ncd_colliding": int(ncd_collision.sum()),
-        "ncd_collision_rate": round(float(ncd_collision.mean()), 4) if len(ncd) else None,
-        "ncd_near_miss": int(near_miss.sum()),
-        "ncd_surface_drawn": surface.drawn,
-        "ncd_surface_free_rate": round(surface.free_drawn / max(surface.drawn, 1), 5),
-        "near_miss_seeds": int(len(seeds)),
-        "near_miss_label_seeds": int(n_label_seeds),
-        "near_miss_walks": walks,
-        "collision_points": int(len(full)),
-        "collision_evaluations": collide.evaluated,
-    }
-    timings = {"ncd_surface_s": round(t1 - t0, 4), "ncd_near_miss_s": round(t2 - t1, 4)}
-    return _NcdData(ncd.astype(np.float32), ncd_collision, near_miss, counts, timings)
 
 
 # --- one scene -------------------------------------------------------------------------------
@@ -771,7 +228,7 @@ def generate_scene_data(
     )
     lap("points_s")
 
-    ncd = _ncd_pairs(geometry, labels, cloud_points, cloud_normals, objectness, cfg, rngs)
+    ncd = scene_ncd_pairs(geometry, labels, cloud_points, cloud_normals, objectness, cfg, rngs)
     timings.update(ncd.timings)
     trials: dict[str, np.ndarray] = {}
     if cfg.physics_trials:

@@ -20,7 +20,8 @@ import numpy as np
 
 from ncd_bench import metrics
 from ncd_bench.config import TaskConfig, load_task
-from ncd_bench.labels import LabelConfig, evaluate_grasps
+from ncd_bench.label_config import LabelConfig
+from ncd_bench.labels import evaluate_grasps
 from ncd_bench.perception import Camera
 from ncd_bench.policy_api import is_privileged, make_policy, plan_context
 from ncd_bench.scene import generate_scene, load_task_assets, resolve_object_set

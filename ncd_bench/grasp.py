@@ -80,6 +80,7 @@ __all__ = [
     "GraspBatch",
     "OrientedBoxes",
     "approach_angle_to_rotation",
+    "as_grasp_batch",
     "contact_points_torch",
     "reference_axes",
     "rotation_to_approach_angle",
@@ -714,6 +715,12 @@ class GraspBatch:
         return cls.from_rotations(
             a[:, 13:16], a[:, 4:13].reshape(-1, 3, 3), a[:, 1], a[:, 3], a[:, 0], _as_ids(a[:, 16])
         )
+
+
+def as_grasp_batch(grasps: GraspBatch | npt.ArrayLike) -> GraspBatch:
+    """A :class:`GraspBatch` as it is, anything else as an ``(M, 9)`` array validated by
+    :meth:`GraspBatch.from_array` (what the functions that take either accept)."""
+    return grasps if isinstance(grasps, GraspBatch) else GraspBatch.from_array(grasps)
 
 
 # --- helpers ---------------------------------------------------------------------------------

@@ -29,7 +29,6 @@ from ncd_bench.camera_model import CameraIntrinsics, intrinsics_preset
 from ncd_bench.config import TaskConfig, is_pattern, match_names
 from ncd_bench.exceptions import NcdBenchError, SimulationError
 from ncd_bench.gripper import MAX_WIDTH
-from ncd_bench.labels import SceneGeometry
 from ncd_bench.rendering import apply_intrinsics
 from ncd_bench.robot import (
     HOME_KEY,
@@ -40,6 +39,7 @@ from ncd_bench.robot import (
     attach_robot,
     check_state,
 )
+from ncd_bench.scene_geometry import SceneGeometry
 from ncd_bench.table import OFF_TABLE_Z, TABLE_HALF_EXTENTS, TABLE_TOP_Z
 
 log = logging.getLogger(__name__)
@@ -217,7 +217,7 @@ class Scene:
         return mesh.apply_transform(self.object_poses()[body])
 
     def geometry(self) -> SceneGeometry:
-        """The scene's current ground-truth geometry (:class:`~ncd_bench.labels.SceneGeometry`):
+        """The scene's current ground-truth geometry (:class:`~ncd_bench.scene_geometry.SceneGeometry`):
         the meshes of the objects on the table, in the world frame, and the table top.
 
         Objects that were removed, or have fallen below the table top (:data:`OFF_TABLE_Z`), are

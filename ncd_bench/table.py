@@ -4,7 +4,7 @@ One source of truth for the numbers that ``assets/ur10_robotiq/scene.xml`` build
 box whose top is the world's z = 0; tests/test_scene.py checks them against the compiled
 model). It imports nothing, so the modules that need the table's height without the simulator
 (the policy API's default :attr:`~ncd_bench.policy_api.PlanContext.table_z`, the labels'
-:class:`~ncd_bench.labels.SceneGeometry`) read it from here, as :mod:`ncd_bench.scene` does.
+:class:`~ncd_bench.scene_geometry.SceneGeometry`) read it from here, as :mod:`ncd_bench.scene` does.
 """
 
 from __future__ import annotations

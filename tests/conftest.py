@@ -20,7 +20,7 @@ from ncd_bench.gripper import MAX_WIDTH  # noqa: E402
 def light_datagen_config():
     """Datagen settings light enough for tests: the logic, not the density."""
     from ncd_bench.datagen import DatagenConfig
-    from ncd_bench.labels import LabelConfig
+    from ncd_bench.label_config import LabelConfig
 
     return DatagenConfig(
         ncd_pairs=2000,

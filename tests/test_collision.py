@@ -6,20 +6,20 @@ import numpy as np
 import pytest
 import torch
 
-from ncd_bench import collision
+from ncd_bench import collision_culling
 from ncd_bench.collision import (
     PointIndex,
     empty_grasps,
     grasp_collides,
     grasp_collisions,
     grasp_collisions_torch,
-    grown_gsr,
     gsr_counts,
     gsr_counts_grown,
     gsr_counts_torch,
 )
 from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
 from ncd_bench.gripper import ROBOTIQ_2F85, GripperSpec
+from ncd_bench.gsr import grown_gsr
 
 S = ROBOTIQ_2F85
 RNG_SEED = 1234
@@ -660,7 +660,7 @@ def test_ball_patches_is_conservative(n_points: int, n_balls: int) -> None:
     centers = rng.uniform(-0.6, 0.6, (n_balls, 3))
     radii = rng.uniform(0.0, 0.15, n_balls)
     slack = 1e-6
-    cand, start = collision._ball_patches(patches, centers, radii, slack)
+    cand, start = collision_culling._ball_patches(patches, centers, radii, slack)
     dist = np.linalg.norm(centers[:, None, :] - patches.centers.T[None], axis=2)
     reach = radii[:, None] + patches.radii[None] + slack
     for i in range(n_balls):

@@ -23,13 +23,9 @@ from ncd_bench.datagen import (
     SHARD_KEYS,
     DatagenConfig,
     GraspSceneDataset,
-    _ExactCollider,
     fingerprint,
     generate_dataset,
-    label_grasp_points,
     load_shard,
-    point_labels,
-    sample_surface_grasps,
     scene_seed,
     training_pool,
     training_task,
@@ -37,8 +33,12 @@ from ncd_bench.datagen import (
 )
 from ncd_bench.exceptions import NcdBenchError, UnknownObjectError
 from ncd_bench.grasp import GraspBatch
-from ncd_bench.labels import SceneGeometry, label_scene
+from ncd_bench.labels import label_scene
+from ncd_bench.ncd_pairs import sample_surface_grasps
+from ncd_bench.point_labels import label_grasp_points, point_labels
 from ncd_bench.scene import generate_scene, resolve_object_set
+from ncd_bench.scene_collision import SceneCollider
+from ncd_bench.scene_geometry import SceneGeometry
 from ncd_bench.shards import shard_recipe
 
 #: Procedural objects that need no convex decomposition (cheap on a cold asset cache).
@@ -279,7 +279,9 @@ def test_labels_are_kept_only_when_they_hold_a_margin_inside_the_gsr() -> None:
     # Half a micrometre above the tip is inside the finger, below it outside.
     for offset, inside in ((-5e-7, False), (5e-7, True)):
         point = np.array([[0.0, -y * (w / 2 + 0.005), tip + offset]])
-        collide = _ExactCollider(np.concatenate([point, point]), -1.0, np.random.default_rng(0))
+        collide = SceneCollider.from_points(
+            np.concatenate([point, point]), -1.0, np.random.default_rng(0)
+        )
         assert collide(grasp)[0] == inside
         # Within 1 um of a face: ambiguous either way.
         assert not collide.unambiguous(grasp, inside, 1e-6)[0]

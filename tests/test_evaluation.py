@@ -63,7 +63,7 @@ def test_a_scene_without_predictions_scores_zero() -> None:
     from ncd_bench.config import load_task
     from ncd_bench.evaluation import _scene_ap
     from ncd_bench.grasp import GraspBatch
-    from ncd_bench.labels import LabelConfig
+    from ncd_bench.label_config import LabelConfig
     from ncd_bench.scene import generate_scene
 
     task = load_task("smoke")

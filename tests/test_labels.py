@@ -10,22 +10,15 @@ import pytest
 import trimesh
 
 from ncd_bench.collision import grasp_collides
+from ncd_bench.force_closure import force_closure_mu
 from ncd_bench.grasp import GraspBatch, approach_angle_to_rotation
 from ncd_bench.gripper import MAX_WIDTH
-from ncd_bench.labels import (
-    GraspLabels,
-    LabelConfig,
-    SceneGeometry,
-    _closing_counts,
-    _collides,
-    _empty,
-    evaluate_grasps,
-    fibonacci_views,
-    force_closure_mu,
-    label_scene,
-    label_scenes,
-    line_mesh_hits,
-)
+from ncd_bench.label_candidates import fibonacci_views
+from ncd_bench.label_config import LabelConfig
+from ncd_bench.labels import GraspLabels, evaluate_grasps, label_scene, label_scenes
+from ncd_bench.mesh_slicing import line_mesh_hits
+from ncd_bench.scene_collision import SceneCollider, empty_on_objects, object_closing_counts
+from ncd_bench.scene_geometry import SceneGeometry
 
 #: A light label config: the tests need the logic, not the density.
 FAST = LabelConfig(point_spacing=0.012, views_per_point=2, collision_spacing=0.003)
@@ -332,11 +325,11 @@ def test_fast_collision_and_empty_match_the_exact_functions(three_objects, three
     )
     points = np.concatenate([*parts.objects, parts.table])
     np.testing.assert_array_equal(
-        _collides(parts, 0.0, sub, cfg.spec), grasp_collides(points, sub, cfg.spec)
+        SceneCollider(parts, 0.0, cfg.spec)(sub), grasp_collides(points, sub, cfg.spec)
     )
-    counts = _closing_counts(parts, sub, cfg.spec)
+    counts = object_closing_counts(parts, sub, cfg.spec)
     np.testing.assert_array_equal(
-        _empty(parts, sub, cfg.spec, cfg.empty_min_points),
+        empty_on_objects(parts, sub, cfg.spec, cfg.empty_min_points),
         counts.max(axis=1) < cfg.empty_min_points,
     )
     # Per-object closing counts add up to the closing count of all object points.

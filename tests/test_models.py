@@ -992,8 +992,9 @@ def _box_cloud(n: int = 4000) -> np.ndarray:
 
 
 def test_observed_evidence_counts_points_in_the_grown_gsr() -> None:
-    from ncd_bench.collision import PointIndex, grown_gsr, gsr_counts
+    from ncd_bench.collision import PointIndex, gsr_counts
     from ncd_bench.gripper import ROBOTIQ_2F85
+    from ncd_bench.gsr import grown_gsr
     from ncd_bench.models.ncd import observed_evidence
 
     cloud = _box_cloud()

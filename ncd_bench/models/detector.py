@@ -6,7 +6,7 @@ From the backbone's feature fields to grasps, in four steps:
    (how many good grasps approach the object there, :mod:`ncd_bench.datagen`).
 2. **Seeds**: farthest-point sampling among the graspable points (objectness and high graspness).
 3. **View head**: per seed, a score for each of the 300 approach views (Fibonacci sphere,
-   :func:`ncd_bench.labels.fibonacci_views`; the approach is minus the view direction).
+   :func:`ncd_bench.label_candidates.fibonacci_views`; the approach is minus the view direction).
 4. **Cylinder grouping + operation head**: for a seed and a view, the cloud points in a cylinder
    along the approach (radius 5 cm, 2 cm above to 4 cm below the seed, GSNet's sizes) in the
    view's frame go through a small PointNet. The grouped points are a uniform random subset of
@@ -30,7 +30,8 @@ from torch import nn
 from ncd_bench.exceptions import ConfigError
 from ncd_bench.grasp import rotations_torch
 from ncd_bench.gripper import MAX_WIDTH
-from ncd_bench.labels import LabelConfig, fibonacci_views
+from ncd_bench.label_candidates import fibonacci_views
+from ncd_bench.label_config import LabelConfig
 from ncd_bench.models.backbone import GridSpec, sample_field
 
 __all__ = ["DetectorConfig", "GraspHeads", "farthest_point_sampling", "mlp"]

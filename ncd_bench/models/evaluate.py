@@ -17,7 +17,7 @@ precision, recall, AUROC. Kinds:
   scene, rebuilt from the shard's seed (:func:`~ncd_bench.shard_scenes.shard_collision_points`);
 * ``candidates_clear_1mm`` / ``_2mm``: those candidates whose label is not decided within 1 / 2
   mm of the gripper's surface, i.e. that keep it with the GSR shrunk (colliding ones) or grown
-  (free ones) by that much on every face (:func:`~ncd_bench.collision.grown_gsr`). The cloud's
+  (free ones) by that much on every face (:func:`~ncd_bench.gsr.grown_gsr`). The cloud's
   depth noise is about 1 mm (sigma) at the cameras' range and its voxels are 3 mm, so a
   collision of a millimetre or a clearance of one is below what the observation can show;
   these rows say how much of the candidates' error lies there.

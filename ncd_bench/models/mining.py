@@ -15,7 +15,7 @@ the weights (sha256) and the settings; a rerun resumes, and refuses a folder min
 data, weights or settings. A shard's file holds ``grasps`` ``(M, 9)`` float32 and ``collision``
 ``(M,)`` uint8; with ``MiningConfig.housing`` (``--housing``) also ``housing`` ``(M,)`` uint8, a
 point of the complete geometry in the palm housing
-(:func:`~ncd_bench.collision.housing_region`), and the housing flags of the shard's own NCD
+(:func:`~ncd_bench.gsr.housing_region`), and the housing flags of the shard's own NCD
 pairs and label grasps, ``ncd_housing`` and ``label_housing``: what an NCD trained on the
 ``"body"`` region needs.
 """

@@ -119,7 +119,7 @@ def _keypoint_table(region: str) -> list[tuple[float, float, float, float]]:
         (approach - 2 * PREGRASP_DISTANCE / 3, 0, 0.0, 0.0),
     ]
     if region == "body":
-        # The palm housing (collision.housing_region), where a neighbour beside the finger
+        # The palm housing (gsr.housing_region), where a neighbour beside the finger
         # plane touches it: the four corners of a cross-section 2 cm behind the palm face and
         # the middles of the top and bottom faces 6 cm behind it, each well inside the box.
         near, far = -FINGER_LENGTH - 0.02, -FINGER_LENGTH - 0.06
@@ -178,7 +178,7 @@ class NeuralCollisionDetector(nn.Module):
         field_channels: Channels of the fine + coarse fields (``z`` per keypoint).
         num_frequencies: Positional-encoding frequencies (the paper's 8).
         hidden: Hidden layer sizes (the paper's ``(360, 512, 512, 256)``).
-        region: The collision region it is trained on (:data:`~ncd_bench.collision.CollisionRegion`):
+        region: The collision region it is trained on (:data:`~ncd_bench.gsr.CollisionRegion`):
             ``"body"`` adds keypoints in the palm housing.
         evidence_grows: GSR growths [m] of the observed-cloud evidence (module docstring; empty:
             none, the paper's NCD). Its inputs come last.

@@ -31,7 +31,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from ncd_bench.labels import LabelConfig, fibonacci_views
+from ncd_bench.label_candidates import fibonacci_views
+from ncd_bench.label_config import LabelConfig
 from ncd_bench.models.detector import DetectorConfig, view_index
 
 __all__ = [
