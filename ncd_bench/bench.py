@@ -28,16 +28,17 @@ Output in ``DIR``:
 * ``scenes_done.jsonl``: one line per finished (policy, scene); ``--resume`` keeps the attempts of
   finished scenes, drops those of a scene cut off mid-way and re-runs it (runs are deterministic,
   so nothing is lost or duplicated);
-* ``run.json``: what the results depend on: the task (with its object set resolved, and its
-  ``executor`` section where it differs from the values of before the section) and each
-  policy's identity (:func:`~ncd_bench.policies.policy_identity`; a learned policy's weights
+* ``run.json``: what the results depend on: the whole task (with its object set resolved) and
+  each policy's identity (:func:`~ncd_bench.policies.policy_identity`; a learned policy's weights
   hash), and which policies are privileged (handed the simulated scene,
   :func:`~ncd_bench.policies.plan_context`). The seed split (``protocol.split``) is part of the task, so ``--resume`` refuses a folder whose task or policies differ, naming what differs, so
   results of other weights or settings never mix; new policies join the folder. Its
   ``environment`` (:func:`run_environment`: the mujoco, torch and NumPy versions, the render
   backend in use, the learned plans' torch threads) is checked the same way; its ``sessions``
   (:func:`run_session`: the ncd-bench version and git revision, the CPU, the worker count and
-  the command line of each run or resume) are only recorded, as results do not depend on them;
+  the command line of each run or resume) are only recorded, as results do not depend on them.
+  A folder whose ``run.json`` is of another format (:data:`RUN_MANIFEST_FORMAT`), or that has
+  none, is not resumed;
 * ``report.json``, ``report.md`` and PNG plots, written at the end, over every policy of the
   folder: the totals and, per object split (``objects.novel``: held out of training, the rest
   ``seen``), the attempts aimed at that split's objects; a privileged policy's rows are marked
@@ -69,12 +70,7 @@ from typing import Any
 import numpy as np
 
 from ncd_bench import metrics
-from ncd_bench.config import (
-    EXECUTOR_ADDED_LATER,
-    TaskConfig,
-    differing_keys,
-    load_task,
-)
+from ncd_bench.config import TaskConfig, differing_keys, load_task
 from ncd_bench.episode import (
     CAPTURE_STREAM,
     PLAN_STREAM,
@@ -97,7 +93,6 @@ from ncd_bench.policy_api import (
     make_policy,
     plan_context,
     policy_identity,
-    updated_identity,
 )
 from ncd_bench.process_pool import spawn_pool
 from ncd_bench.provenance import cpu_model, git_revision, package_versions
@@ -375,12 +370,10 @@ def run_benchmark(
 
 #: The file naming what a benchmark folder's results depend on (module docstring).
 RUN_MANIFEST = "run.json"
-#: Its layout: 2 added ``environment`` and ``sessions`` (a format-1 file resumes unchecked on them).
-RUN_MANIFEST_FORMAT = 2
-#: The policies of a run.json written before it listed the privileged ones: then the oracle (now
-#: ``label-oracle``; the folders name it ``oracle``) was the only policy meant to read the scene
-#: (others got it too, and kept off it by convention).
-_PRIVILEGED_BEFORE_RUN_JSON_SAID = frozenset({"oracle"})
+#: Its layout: 2 added ``environment`` and ``sessions``; 3: the task identity is the whole task
+#: (2 left out the sections and keys added later at the values of before them). ``--resume``
+#: refuses a folder of another format: its results cannot be checked against this run.
+RUN_MANIFEST_FORMAT = 3
 
 
 def run_identity(task: TaskConfig, object_set: str) -> dict[str, Any]:
@@ -429,37 +422,18 @@ def run_session(
     }
 
 
-def _check_environment(out: Path, stored: dict[str, Any] | None, now: dict[str, Any]) -> None:
-    """Refuse to resume ``out`` if its recorded environment differs from this run's.
-
-    A run.json of before the environment (format 1) or without one of its keys: unknown, so
-    not refused (those folders resume as they always did); this run's values are recorded.
-    """
-    if stored is None:
-        log.warning(
-            "%s: its %s records no versions or render backend (written before they were "
-            "recorded): not checked; this run's are recorded",
-            out,
-            RUN_MANIFEST,
-        )
-        return
+def _check_environment(out: Path, stored: dict[str, Any], now: dict[str, Any]) -> None:
+    """Refuse to resume ``out`` if its recorded environment differs from this run's."""
     differ = [
-        f"{key} {stored[key]} there, {value} here"
+        f"{key} {stored.get(key)} there, {value} here"
         for key, value in now.items()
-        if key in stored and stored[key] != value
+        if stored.get(key) != value
     ]
     if differ:
         raise NcdBenchError(
             f"{out} holds results of another environment ({'; '.join(differ)}): this run's "
             "results would differ from them; use another --out, or resume where those hold"
         )
-
-
-def _executor_spelled_out(task_id: dict[str, Any]) -> dict[str, Any]:
-    """A run identity with its ``executor`` section present: ``to_dict`` leaves it out at the
-    values of before the section (:data:`~ncd_bench.config.EXECUTOR_ADDED_LATER`), and a
-    comparison should name the key that changed (``executor.success_height``), not the section."""
-    return {**task_id, "executor": task_id.get("executor", EXECUTOR_ADDED_LATER)}
 
 
 def _check_run_manifest(
@@ -487,27 +461,29 @@ def _check_run_manifest(
     stored: dict[str, Any] = {}
     if resume and path.is_file():
         stored = json.loads(path.read_text())
-        # run.json of before protocol.split: those runs used the dev seeds
-        stored["task"].get("protocol", {}).setdefault("split", "dev")
-        differ = differing_keys(
-            _executor_spelled_out(stored["task"]), _executor_spelled_out(task_id)
-        )
+        if stored.get("format") != RUN_MANIFEST_FORMAT:
+            raise NcdBenchError(
+                f"{path}: run.json format {stored.get('format')}, but this version of ncd-bench "
+                f"resumes format {RUN_MANIFEST_FORMAT} only (it identifies runs otherwise), so "
+                "its results cannot be checked against this run; run into another --out (or "
+                "delete the folder)"
+            )
+        differ = differing_keys(stored["task"], task_id)
         if differ:
             hint = ""
-            if "protocol.split" in differ:
+            stored_split = stored["task"].get("protocol", {}).get("split")
+            if "protocol.split" in differ and stored_split is not None:
                 hint = (
-                    f" (it holds {stored['task']['protocol']['split']}-split results, this run "
+                    f" (it holds {stored_split}-split results, this run "
                     f"is {task.protocol.split}: each split needs its own folder)"
                 )
             raise NcdBenchError(
                 f"{out} holds results of another task config ({', '.join(differ[:6])} differ"
                 f"{hint}); use another --out"
             )
-        _check_environment(out, stored.get("environment"), environment)
+        _check_environment(out, stored["environment"], environment)
         for name, ident in identities.items():
             old = stored["policies"].get(name)
-            if old is not None:  # recorded before a class rename: in today's names
-                old = updated_identity(old)
             if old is not None and old != ident:
                 raise NcdBenchError(
                     f"{out}: policy '{name}' is not the one that wrote its results "
@@ -515,10 +491,14 @@ def _check_run_manifest(
                     "settings): use another --out, or delete the folder"
                 )
     elif resume and (out / "results.jsonl").exists():
-        log.warning("%s has no %s (an older run): its settings cannot be checked", out, path.name)
+        raise NcdBenchError(
+            f"{out} holds results but no {RUN_MANIFEST} (written by an older ncd-bench): its "
+            "results cannot be checked against this run; run into another --out (or delete "
+            "the folder)"
+        )
     policies = {**stored.get("policies", {}), **identities}
     # this run's policies as they declare now; the folder's others as run.json recorded them
-    stored_privileged = set(stored.get("privileged", _PRIVILEGED_BEFORE_RUN_JSON_SAID))
+    stored_privileged = set(stored.get("privileged", ()))
     folder_privileged = set(privileged) | {
         n for n in stored_privileged if n in policies and n not in identities
     }

@@ -90,14 +90,6 @@ def match_names(entries: Sequence[str], available: Sequence[str], where: str) ->
     return out
 
 
-#: Placement checks added after the first datasets, with the value that reproduces ``pile`` data
-#: written before them: a manifest without the key was written so, and the data fingerprint leaves
-#: the key out at this value (with ``settle_drift`` while the settle check is off), so such data
-#: keep their fingerprint (:func:`ncd_bench.datagen.fingerprint`). ``packed`` spots changed at
-#: the same time (convex outlines), so ``packed`` data of before get another fingerprint.
-PLACEMENT_ADDED_LATER: dict[str, Any] = {"redraw_start_contacts": False, "settle_check_time": 0.0}
-
-
 @dataclass(frozen=True)
 class PlacementConfig:
     """How objects are placed on the table.
@@ -184,15 +176,6 @@ class RobotConfig:
         )
         _check(0 < self.pad_friction <= 3.0, "robot.pad_friction", "must be within (0, 3]")
         _check(self.noslip_iterations >= 0, "robot.noslip_iterations", "must be >= 0 (0: off)")
-
-
-#: Contact-model keys added to ``robot`` after data were written, at the values those data were
-#: made with: the data fingerprint leaves them out at these values (datagen.fingerprint).
-ROBOT_ADDED_LATER: dict[str, Any] = {
-    "pad_friction": PAD_FRICTION,
-    "pad_torsional_friction": True,
-    "noslip_iterations": 3,
-}
 
 
 #: The phases of a grasp attempt, in order (:func:`ncd_bench.executor.execute_grasp`).
@@ -285,29 +268,6 @@ class ExecutorConfig:
         )
 
 
-#: The executor settings of every run and dataset written before the ``executor`` section
-#: existed. :meth:`TaskConfig.to_dict` leaves the section out at these values, so those runs'
-#: ``run.json`` and those data's fingerprints (:func:`ncd_bench.datagen.fingerprint`) stay what
-#: they were. Literal values, not the defaults: a changed default must change the identity of
-#: the runs made with it.
-EXECUTOR_ADDED_LATER: dict[str, Any] = {
-    "pregrasp_distance": 0.1,
-    "width_margin": 0.005,
-    "approach_speed": 0.1,
-    "lift_height": 0.2,
-    "lift_speed": 0.2,
-    "hold_time": 1.0,
-    "shake": False,
-    "success_height": 0.1,
-    "speed_fraction": 0.8,
-    "abort_on_collision": False,
-    "contact_force_threshold": 0.5,
-    "collision_phases": ["transit", "approach"],
-    "max_sim_time": 20.0,
-    "tcp_follows_opening": True,
-}
-
-
 @dataclass(frozen=True)
 class CameraConfig:
     """The wrist depth camera and the views it captures.
@@ -381,10 +341,6 @@ ProtocolMode = Literal["attempts", "clutter_removal"]
 #: src/vgn/experiments/clutter_removal.py): a clutter-removal round ends after this many failed
 #: grasps in a row.
 CLUTTER_REMOVAL_MAX_CONSECUTIVE_FAILURES = 2
-
-#: The protocol keys added after runs were written, at the value of those runs: ``to_dict``
-#: leaves a key out at this value, so their ``run.json`` identities stay what they were.
-PROTOCOL_ADDED_LATER: dict[str, Any] = {"mode": "attempts"}
 
 #: Why the protocol ended a scene (:attr:`ncd_bench.episode.Episode.stop_reason`, results.jsonl's
 #: ``stop_reason``): the table is clear (``protocol.stop_when_clear``), the last attempt executed
@@ -575,21 +531,9 @@ class TaskConfig:
         return self.objects.count
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-data form (lists instead of tuples), e.g. for reports.
-
-        ``randomize`` appears only when set, ``executor`` only when it differs from
-        :data:`EXECUTOR_ADDED_LATER` and ``protocol.mode`` only when it differs from
-        :data:`PROTOCOL_ADDED_LATER`, so the identity of runs and data of tasks without them is
-        what it was before they existed."""
-        data = plain_data(dataclasses.asdict(self))
-        if data.get("randomize") is None:
-            data.pop("randomize", None)
-        if data["executor"] == EXECUTOR_ADDED_LATER:
-            del data["executor"]
-        for key, value in PROTOCOL_ADDED_LATER.items():
-            if data["protocol"][key] == value:
-                del data["protocol"][key]
-        return data
+        """Plain-data form (lists instead of tuples), every key: what run identities
+        (``run.json``) and data fingerprints are computed from."""
+        return plain_data(dataclasses.asdict(self))
 
     def replace(self, **changes: Any) -> TaskConfig:
         """A copy with whole sections or top-level fields replaced."""

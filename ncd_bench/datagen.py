@@ -162,6 +162,7 @@ from ncd_bench.shards import (
     TRIAL_KEYS,
     DatagenConfig,
     GraspSceneDataset,
+    check_format,
     fingerprint,
     load_shard,
     scene_seed,
@@ -889,7 +890,7 @@ def _read_meta(out: Path, index: int) -> dict[str, Any] | None:
         meta = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return meta if isinstance(meta, dict) else None
+    return check_format(meta, path) if isinstance(meta, dict) else None  # old data: refused
 
 
 def _is_complete(out: Path, meta: dict[str, Any]) -> bool:

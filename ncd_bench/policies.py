@@ -9,7 +9,7 @@
 The policy interface, the privilege gate and the registry are :mod:`ncd_bench.policy_api`'s;
 this module re-exports them (``PlanContext``, ``Policy``, ``WithheldScene``, ``is_privileged``,
 ``plan_context``, ``register_policy``, ``available_policies``, ``make_policy``,
-``policy_identity``, ``updated_identity``, ``DEPRECATED_NAMES``, ``ENTRY_POINT_GROUP``), so
+``policy_identity``, ``DEPRECATED_NAMES``, ``ENTRY_POINT_GROUP``), so
 ``from ncd_bench.policies import make_policy, PlanContext`` keeps working; code in this package
 imports them from :mod:`ncd_bench.policy_api`. The learned policies are
 :mod:`ncd_bench.models.policy`'s, ``sim-oracle`` is :mod:`ncd_bench.sim_oracle`'s: all are
@@ -44,7 +44,6 @@ from ncd_bench.policy_api import (
     plan_context,
     policy_identity,
     register_policy,
-    updated_identity,
 )
 
 
@@ -251,7 +250,8 @@ class LabelOraclePolicy:
         return GraspBatch.concatenate([ranked, others])
 
 
-#: The class's name before it was renamed with its policy (``oracle``); goes with that alias.
+#: The class's name before it was renamed with its policy (``oracle``): part of that deprecated
+#: alias, removed with it.
 OraclePolicy = LabelOraclePolicy
 
 
@@ -273,5 +273,4 @@ __all__ = [
     "plan_context",
     "policy_identity",
     "register_policy",
-    "updated_identity",
 ]

@@ -62,7 +62,6 @@ __all__ = [
     "plan_context",
     "policy_identity",
     "register_policy",
-    "updated_identity",
 ]
 
 #: The built-in policies: name -> ``"module:attribute"`` of a zero-argument factory returning
@@ -91,21 +90,10 @@ BUILTIN_POLICIES: dict[str, str] = {
 POLICY_PREFIXES: dict[str, str] = {"remote:": "ncd_bench.remote.client:parse_remote_name"}
 #: Entry-point group through which other packages register policies.
 ENTRY_POINT_GROUP = "ncd_bench.policies"
-#: Former names of built-in policies -> their names now. :func:`make_policy` still builds them,
-#: with a :class:`FutureWarning`, for one version; they are not listed by
-#: :func:`available_policies`. A benchmark folder records the name it was asked for, so the results
-#: of an old folder stay under the old name and ``--resume`` with it goes on there.
+#: Former names of built-in policies -> their names now (a documented deprecation, not a file
+#: format): :func:`make_policy` still builds them, with a :class:`FutureWarning`, for one
+#: version; they are not listed by :func:`available_policies`.
 DEPRECATED_NAMES = {"oracle": "label-oracle"}
-#: Classes renamed since policy identities were first recorded (run.json) -> their names now, so
-#: that the identity of an old folder's policy matches the same policy today
-#: (:func:`updated_identity`).
-_RENAMED_CLASSES = {"OraclePolicy": "LabelOraclePolicy"}
-#: Settings added to a class since its identities were first recorded -> the value that gives
-#: the class's behaviour of before, so that a folder recorded then resumes with today's policy
-#: at those values (and only at those: :func:`updated_identity`).
-_FIELDS_ADDED_LATER = {
-    "LabelOraclePolicy": {"include_without_closure": False, "dense_retry": False},
-}
 
 
 @dataclass(frozen=True)
@@ -297,8 +285,8 @@ def make_policy(name: str) -> Policy:
     if name in DEPRECATED_NAMES:
         new_name = DEPRECATED_NAMES[name]
         warnings.warn(
-            f"policy '{name}' is deprecated and will be removed in the next version: it is now "
-            f"'{new_name}' (an old run folder keeps its results under '{name}')",
+            f"policy '{name}' is deprecated and will be removed in the next version: it is "
+            f"now '{new_name}'",
             FutureWarning,
             stacklevel=2,
         )
@@ -344,17 +332,6 @@ def policy_identity(policy: Policy) -> dict[str, Any]:
             if f.init and f.name != "name":
                 out[f.name] = _as_json(getattr(policy, f.name))
     return out
-
-
-def updated_identity(identity: dict[str, Any]) -> dict[str, Any]:
-    """A policy identity as recorded (``run.json``), in the names of today's classes
-    (:data:`_RENAMED_CLASSES`) and with the settings added since at the values that behave as
-    before (:data:`_FIELDS_ADDED_LATER`): a renamed class or a new setting does not make an old
-    folder's policy another."""
-    renamed = _RENAMED_CLASSES.get(identity.get("class", ""))
-    identity = identity if renamed is None else {**identity, "class": renamed}
-    added = _FIELDS_ADDED_LATER.get(identity.get("class", ""), {})
-    return {**added, **identity}
 
 
 def _as_json(value: Any) -> Any:

@@ -94,20 +94,12 @@ def _rebuild_shard_scene(folder: Path, index: int) -> tuple[Scene, DatagenConfig
     task, cfg, shards = shard_recipe(folder)
     if index not in shards:
         raise NcdBenchError(f"{folder}: no shard {index}; shards: {sorted(shards)[:10]}...")
-    stored_set = task.objects.set
     task = training_task(task, cfg)
     scene = generate_scene(task, int(shards[index]["seed"]), training_pool(task))
     names = [o.name for o in scene.objects]
     if sorted(names) != sorted(shards[index]["objects"]):
-        hint = ""
-        if stored_set == "auto":  # folders written before training_task pinned the set
-            hint = (
-                f"; its manifest's objects.set is 'auto', which now means "
-                f"'{task.objects.set}': regenerate the folder"
-            )
         raise NcdBenchError(
-            f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene "
-            f"{names}{hint}"
+            f"{folder}: shard {index} holds {shards[index]['objects']}, the rebuilt scene {names}"
         )
     return scene, cfg
 

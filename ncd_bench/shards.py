@@ -29,13 +29,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ncd_bench.config import (
-    PLACEMENT_ADDED_LATER,
-    ROBOT_ADDED_LATER,
-    TaskConfig,
-    from_dict,
-    plain_data,
-)
+from ncd_bench.config import TaskConfig, from_dict, plain_data
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GRASP_ARRAY_LEN
 from ncd_bench.gripper import MAX_WIDTH, SIM_GRIPPER_REVISION
@@ -51,7 +45,9 @@ __all__ = [
     "TRIAL_KEYS",
     "DatagenConfig",
     "GraspSceneDataset",
+    "check_format",
     "fingerprint",
+    "load_manifest",
     "load_shard",
     "scene_seed",
     "shard_recipe",
@@ -59,8 +55,11 @@ __all__ = [
     "validate_shard",
 ]
 
-#: Version of the shard layout (bumped on any change of keys or definitions).
-FORMAT_VERSION = 1
+#: Version of the shard layout and the folder's manifest (bumped on any change of keys or
+#: definitions). 2: the fingerprint is of the whole task and config (1 left out the keys added
+#: later at the values of before them); a folder of another version is refused
+#: (:func:`load_manifest`): regenerate it.
+FORMAT_VERSION = 2
 #: Training scene ``i`` uses seed ``protocol.seed + SEED_OFFSET + i``: benchmark scenes use
 #: ``protocol.seed + i`` with ``i < protocol.scenes``, so the two never meet.
 SEED_OFFSET = 10_000
@@ -146,7 +145,7 @@ class DatagenConfig:
         physics_trials: Collision-free label candidates executed in physics per scene, each
             alone from the settled scene (half label-good, half not;
             :mod:`ncd_bench.grasp_trials`), stored as ``trial_index``, ``trial_reachable``, ``trial_lifted``.
-            0: none (the shards of before this option).
+            0: none.
     """
 
     ncd_pairs: int = 20_000
@@ -214,12 +213,8 @@ class DatagenConfig:
         return int(round(self.near_miss_fraction * self.ncd_pairs / 2))
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (lists for tuples), as recorded in the manifest. ``physics_trials``
-        appears only when set, so data of before it keep their fingerprint."""
-        data = plain_data(dataclasses.asdict(self))
-        if not data.get("physics_trials"):
-            data.pop("physics_trials", None)
-        return data
+        """Plain data (lists for tuples), every key, as recorded in the manifest."""
+        return plain_data(dataclasses.asdict(self))
 
 
 def _require(ok: bool, name: str, message: str) -> None:
@@ -268,31 +263,15 @@ def fingerprint(task: TaskConfig, cfg: DatagenConfig) -> str:
     """Hash of everything the data depend on (task, config, layout version).
 
     The task's name, description and benchmark protocol (scene count, attempts) do not change
-    the data and are left out; the protocol's seed does. Placement checks added later are left
-    out at the values that reproduce earlier ``pile`` data
-    (:data:`~ncd_bench.config.PLACEMENT_ADDED_LATER`), so those data keep their fingerprint;
-    ``packed`` data name their spot test, so earlier ``packed`` data must be regenerated.
-    Data with physics trials also name the simulated gripper's revision
+    the data and are left out; the protocol's seed does. Every other key of the task and the
+    config enters. Data with physics trials also name the simulated gripper's revision
     (:data:`~ncd_bench.gripper.SIM_GRIPPER_REVISION`) and the task's ``executor`` section: the
-    trials ran on them. The labels do not, so data without trials leave the section out; so
-    does ``to_dict`` at the values of before the section
-    (:data:`~ncd_bench.config.EXECUTOR_ADDED_LATER`), so earlier trial data keep theirs too.
+    trials ran on them. The labels do not, so data without trials leave the section out.
     """
     data_task = task.to_dict()
     for key in ("name", "description"):
         data_task.pop(key, None)
     data_task["protocol"] = {"seed": task.protocol.seed}
-    placement = data_task["placement"]
-    for key, legacy in PLACEMENT_ADDED_LATER.items():
-        if placement[key] == legacy:
-            del placement[key]
-    for key, legacy in ROBOT_ADDED_LATER.items():
-        if data_task["robot"].get(key) == legacy:
-            del data_task["robot"][key]
-    if "settle_check_time" not in placement:
-        del placement["settle_drift"]
-    if placement["mode"] == "packed":  # spots by convex outlines since the checks came
-        placement["packed_spots"] = "convex outlines"
     if not cfg.physics_trials:  # trials depend on how a grasp is executed, labels do not
         data_task.pop("executor", None)
     identity = {"format": FORMAT_VERSION, "task": data_task, "config": cfg.to_dict()}
@@ -358,28 +337,53 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def load_manifest(folder: str | Path) -> dict[str, Any]:
+    """A datagen folder's ``manifest.json``, of this version's layout (:data:`FORMAT_VERSION`).
+
+    Raises:
+        NcdBenchError: no manifest, or one of another format version (written by another
+            version of ncd-bench: regenerate the folder).
+    """
+    path = Path(folder) / MANIFEST_NAME
+    if not path.is_file():
+        raise NcdBenchError(f"{folder}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
+    manifest = json.loads(path.read_text())
+    check_format(manifest, path)
+    return manifest
+
+
+def check_format(meta: dict[str, Any] | None, path: str | Path) -> dict[str, Any] | None:
+    """``meta`` (a manifest, or a shard's json), refused when it is of another format version
+    than :data:`FORMAT_VERSION`; None passes.
+
+    Raises:
+        NcdBenchError: another version, naming the file, both versions and what to do.
+    """
+    if meta is not None and meta.get("format_version") != FORMAT_VERSION:
+        raise NcdBenchError(
+            f"{path}: data format version {meta.get('format_version')}, but this version of "
+            f"ncd-bench reads version {FORMAT_VERSION} only (its fingerprints are computed "
+            "otherwise); regenerate the data (ncd-bench datagen into a new folder)"
+        )
+    return meta
+
+
 def shard_recipe(
     folder: str | Path,
 ) -> tuple[TaskConfig, DatagenConfig, dict[int, dict[str, Any]]]:
     """The task, the config and the shards (by index) of a datagen folder, from its manifest.
 
     Raises:
-        NcdBenchError: no manifest, or one whose task and config no longer give its
-            fingerprint (written by another version).
+        NcdBenchError: no manifest, one of another format version, or one whose task and
+            config do not give its fingerprint.
     """
-    path = Path(folder) / MANIFEST_NAME
-    if not path.is_file():
-        raise NcdBenchError(f"{folder}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
-    manifest = json.loads(path.read_text())
-    placement = manifest["task"].setdefault("placement", {})
-    for key, legacy in PLACEMENT_ADDED_LATER.items():  # written before these checks existed
-        placement.setdefault(key, legacy)
+    manifest = load_manifest(folder)
     task = from_dict(TaskConfig, manifest["task"])
     cfg = from_dict(DatagenConfig, manifest["config"])
     if fingerprint(task, cfg) != manifest["fingerprint"]:
         raise NcdBenchError(
-            f"{folder}: its manifest's task and config no longer give its fingerprint "
-            "(written by another version of ncd-bench); regenerate the shards"
+            f"{folder}: its manifest's task and config do not give its fingerprint "
+            "(edited, or written by another version of ncd-bench); regenerate the shards"
         )
     return task, cfg, {int(s["index"]): s for s in manifest["shards"]}
 
@@ -399,9 +403,8 @@ class GraspSceneDataset(Dataset):
 
     def __init__(self, root: str | Path, keys: Sequence[str] | None = None) -> None:
         self.root = Path(root)
-        manifest = self.root / MANIFEST_NAME
-        if manifest.is_file():
-            shards = json.loads(manifest.read_text())["shards"]
+        if (self.root / MANIFEST_NAME).is_file():
+            shards = load_manifest(self.root)["shards"]
             self.files = [self.root / s["file"] for s in shards]
             self.indices = [int(s["index"]) for s in shards]
         else:

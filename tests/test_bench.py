@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from dataclasses import replace
@@ -219,6 +220,7 @@ def test_resume_after_a_crash_loses_nothing_and_duplicates_nothing(
     (out / "scenes_done.jsonl").write_text(
         json.dumps({"policy": "antipodal", "scene": 0, "attempts": len(scene0)}) + "\n"
     )
+    shutil.copy(reference_run / "run.json", out / "run.json")  # written before the first scene
     run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
     resumed = _results(out)
     keys = [(r["policy"], r["scene"], r["attempt"]) for r in resumed]
@@ -242,9 +244,10 @@ def test_resume_refuses_another_task_config(reference_run: Path, tmp_path: Path)
 def test_resume_refuses_another_executor_section(reference_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     shutil.copytree(reference_run, out)
-    # the folder's run.json was written at the executor's values of before its section
-    assert "executor" not in json.loads((out / "run.json").read_text())["task"]
     task = load_task("smoke")
+    # the folder's run.json holds the whole task, the executor section at its values included
+    stored = json.loads((out / "run.json").read_text())["task"]
+    assert stored["executor"]["success_height"] == task.executor.success_height
     other = task.replace(executor=replace(task.executor, success_height=0.15))
     with pytest.raises(NcdBenchError, match=r"executor\.success_height differ"):
         run_benchmark(other, ["antipodal"], out, resume=True, progress=False)
@@ -355,67 +358,52 @@ def test_records_flag_a_grasp_into_the_table_with_the_exact_check(
     assert metrics.PRIVILEGED_NOTE in md
 
 
-def test_a_run_json_of_before_privilege_marks_the_oracle(
-    reference_run: Path, tmp_path: Path
+def _as_0_1_0_wrote_it(manifest: dict) -> dict:
+    """A run.json as ncd-bench 0.1.0 wrote it (format 2): the task without the sections and
+    keys added later, at their values of then."""
+    task = json.loads(json.dumps(manifest["task"]))
+    del task["executor"], task["protocol"]["mode"], task["randomize"]
+    return {**manifest, "format": 2, "task": task}
+
+
+@pytest.mark.parametrize("layout", ["format 2", "format 2, oracle", "format 1", "no run.json"])
+def test_resume_refuses_a_folder_of_an_older_run_json(
+    reference_run: Path, tmp_path: Path, layout: str, capsys: pytest.CaptureFixture
 ) -> None:
-    """A folder whose run.json lists no privileged policies: its oracle rows (here the
-    antipodal results, renamed) are marked, its other policies are not."""
+    """Folders of 0.1.0 (run.json format 2, whose task identity left out what was added
+    later; format 1 without the environment; none at all; the ``oracle`` of before its rename)
+    are not resumed: they cannot be checked against this run. The error says so and what to
+    do, and nothing in the folder changes."""
     out = tmp_path / "run"
     shutil.copytree(reference_run, out)
-    for name in ("results.jsonl", "scenes_done.jsonl"):
-        lines = (out / name).read_text().splitlines()
-        renamed = [json.dumps({**json.loads(line), "policy": "oracle"}) for line in lines]
-        (out / name).write_text("\n".join(lines + renamed) + "\n")
-    manifest = json.loads((out / "run.json").read_text())
-    del manifest["privileged"]
-    manifest["policies"]["oracle"] = {"class": "OraclePolicy"}
+    manifest = _as_0_1_0_wrote_it(json.loads((out / "run.json").read_text()))
+    policy = "antipodal"
+    if layout == "format 2, oracle":  # the oracle's folder of before the rename
+        policy = "oracle"
+        for name in ("results.jsonl", "scenes_done.jsonl"):
+            lines = (out / name).read_text().splitlines()
+            renamed = [json.dumps({**json.loads(line), "policy": "oracle"}) for line in lines]
+            (out / name).write_text("\n".join(renamed) + "\n")
+        manifest.update(policies={"oracle": {"class": "OraclePolicy", "mu_max": 0.6}})
+    if layout == "format 1":
+        del manifest["environment"], manifest["sessions"]
+        manifest["format"] = 1
     (out / "run.json").write_text(json.dumps(manifest))
-    report = run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
-    assert report["policies"]["oracle"]["privileged"] is True
-    assert report["policies"]["antipodal"]["privileged"] is False
-    assert json.loads((out / "run.json").read_text())["privileged"] == ["oracle"]
-
-
-#: What run.json recorded for ``oracle`` before it was renamed ``label-oracle``.
-OLD_ORACLE_IDENTITY = {
-    "class": "OraclePolicy",
-    "mu_max": 0.6,
-    "point_spacing": 0.012,
-    "views_per_point": 4,
-}
-
-
-def test_an_old_oracle_folder_resumes_under_the_deprecated_name(
-    reference_run: Path, tmp_path: Path
-) -> None:
-    """A folder of before the rename (results, scenes and run.json name ``oracle``, of class
-    ``OraclePolicy``; here the antipodal results, renamed): ``--resume --policy oracle`` goes on
-    there, with a deprecation warning, and re-runs nothing."""
-    out = tmp_path / "run"
-    shutil.copytree(reference_run, out)
-    for name in ("results.jsonl", "scenes_done.jsonl"):
-        lines = (out / name).read_text().splitlines()
-        renamed = [json.dumps({**json.loads(line), "policy": "oracle"}) for line in lines]
-        (out / name).write_text("\n".join(renamed) + "\n")
-    manifest = json.loads((out / "run.json").read_text())
-    manifest.update(policies={"oracle": OLD_ORACLE_IDENTITY}, privileged=["oracle"])
-    (out / "run.json").write_text(json.dumps(manifest))
-    with pytest.warns(FutureWarning, match="'oracle' is deprecated.*now 'label-oracle'"):
-        argv = ["bench", "smoke", "--policy", "oracle", "--out", str(out), "--resume"]
-        assert main([*argv, "--workers", "1"]) == 0
-    assert _strip(_results(out)) == _strip(
-        [{**r, "policy": "oracle"} for r in _results(reference_run)]
-    )
-    report = json.loads((out / "report.json").read_text())
-    assert list(report["policies"]) == ["oracle"] and report["policies"]["oracle"]["privileged"]
-    assert json.loads((out / "run.json").read_text())["policies"]["oracle"]["class"] == (
-        "LabelOraclePolicy"
-    )
-    # other settings under the old name are still refused
-    manifest["policies"]["oracle"] = {**OLD_ORACLE_IDENTITY, "mu_max": 0.4}
-    (out / "run.json").write_text(json.dumps(manifest))
-    with pytest.warns(FutureWarning), pytest.raises(NcdBenchError, match="'oracle' is not the"):
-        run_benchmark("smoke", ["oracle"], out, resume=True, progress=False)
+    if layout == "no run.json":
+        (out / "run.json").unlink()
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    argv = ["bench", "smoke", "--policy", policy, "--out", str(out), "--resume"]
+    with pytest.warns(FutureWarning) if policy == "oracle" else contextlib.nullcontext():
+        assert main([*argv, "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    if layout == "no run.json":
+        assert f"{out} holds results but no run.json" in err
+    else:
+        fmt = manifest["format"]
+        assert f"run.json: run.json format {fmt}, but this version of ncd-bench resumes " in err
+        assert f"format {RUN_MANIFEST_FORMAT} only" in err
+    assert "another --out" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
 def test_unknown_policy_is_a_clear_cli_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -532,22 +520,3 @@ def test_resume_records_but_does_not_check_the_cpu_revision_and_workers(
     sessions = json.loads((out / "run.json").read_text())["sessions"]
     assert [s["cpu"] for s in sessions] == ["another CPU", cpu_model()]
     assert _strip(_results(out)) == _strip(_results(reference_run))
-
-
-def test_a_run_json_of_before_the_environment_resumes_and_records_it(
-    reference_run: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
-) -> None:
-    """A format-1 run.json (no environment, no sessions): its results' versions are unknown, so
-    the folder resumes as before, with a warning, and this run's environment is recorded."""
-    out = tmp_path / "run"
-    shutil.copytree(reference_run, out)
-    manifest = json.loads((out / "run.json").read_text())
-    environment = manifest.pop("environment")
-    del manifest["sessions"]
-    manifest["format"] = 1
-    (out / "run.json").write_text(json.dumps(manifest))
-    with caplog.at_level("WARNING", logger="ncd_bench.bench"):
-        run_benchmark("smoke", ["antipodal"], out, resume=True, progress=False)
-    assert any("records no versions" in r.getMessage() for r in caplog.records)
-    resumed = json.loads((out / "run.json").read_text())
-    assert resumed["environment"] == environment and len(resumed["sessions"]) == 1

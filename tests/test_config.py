@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -11,13 +12,13 @@ import pytest
 from ncd_bench.cli import main
 from ncd_bench.config import (
     CLUTTER_REMOVAL_MAX_CONSECUTIVE_FAILURES,
-    EXECUTOR_ADDED_LATER,
     TASKS_DIR,
     TEST_SEED_OFFSET,
     ExecutorConfig,
     TaskConfig,
     from_dict,
     load_task,
+    plain_data,
 )
 from ncd_bench.exceptions import ConfigError
 
@@ -56,12 +57,17 @@ def test_pile_and_packed_run_vgns_clutter_removal_rounds(name: str) -> None:
     assert from_dict(TaskConfig, task.to_dict()) == task
 
 
-@pytest.mark.parametrize("name", [n for n in SHIPPED if n not in ("pile", "packed")])
-def test_the_default_protocol_mode_keeps_task_identities(name: str) -> None:
-    # run.json identities of before protocol.mode hold no mode: the default must not add one
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_tasks_dict_holds_every_key_and_reads_back(name: str) -> None:
+    # run identities and data fingerprints are of the whole task: no key is left out at the
+    # values of before it existed (ADDED_LATER, removed), defaults included
     task = load_task(name)
-    assert task.protocol.mode == "attempts"
-    assert "mode" not in task.to_dict()["protocol"]
+    data = task.to_dict()
+    assert data["protocol"]["mode"] == task.protocol.mode
+    assert data["executor"] == plain_data(dataclasses.asdict(task.executor))
+    assert "randomize" in data and data["placement"]["settle_check_time"] is not None
+    assert set(data) == {f.name for f in dataclasses.fields(TaskConfig)}
+    assert from_dict(TaskConfig, data) == task
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -103,14 +109,10 @@ def test_an_unknown_executor_key_names_the_valid_ones(tmp_path: Path) -> None:
         load_task(path)
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-def test_the_executor_section_at_its_defaults_keeps_task_identities(name: str) -> None:
-    # run.json, fit_config.json and data fingerprints of before the section hold no executor
-    # key: a task at the values of then must not name one either.
-    assert "executor" not in load_task(name).to_dict()
-    assert "executor" not in TaskConfig().to_dict()
+def test_the_executor_section_is_always_in_a_tasks_dict() -> None:
+    assert TaskConfig().to_dict()["executor"] == plain_data(dataclasses.asdict(ExecutorConfig()))
     changed = TaskConfig(executor=ExecutorConfig(hold_time=2.0))
-    assert changed.to_dict()["executor"] == {**EXECUTOR_ADDED_LATER, "hold_time": 2.0}
+    assert changed.to_dict()["executor"]["hold_time"] == 2.0
 
 
 def test_the_config_layer_does_not_import_the_simulator() -> None:

@@ -16,7 +16,7 @@ from conftest import light_datagen_config
 
 from ncd_bench import datagen
 from ncd_bench.collision import grasp_collides
-from ncd_bench.config import PLACEMENT_ADDED_LATER, TaskConfig, from_dict, load_task
+from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.datagen import (
     MANIFEST_NAME,
     SEED_OFFSET,
@@ -333,35 +333,65 @@ def test_a_misspelt_novel_object_is_refused(task: TaskConfig) -> None:
         training_pool(typo)
 
 
-def test_placement_checks_added_later_keep_earlier_data_as_they_were(
+def test_every_placement_key_enters_the_fingerprint(task: TaskConfig) -> None:
+    # The fingerprint is of the whole task and config (format 2): pinned for the shipped
+    # weights' training task, so that a change of it is seen (docs/datagen.md).
+    assert fingerprint(load_task("train_scenes"), DatagenConfig()) == "ef3faa892c57ffe3"
+    flip = not task.placement.redraw_start_contacts
+    other = task.replace(placement=replace(task.placement, redraw_start_contacts=flip))
+    assert fingerprint(other, CFG) != fingerprint(task, CFG)
+    check = task.replace(placement=replace(task.placement, settle_check_time=0.5))
+    drift = check.replace(placement=replace(check.placement, settle_drift=0.01))
+    assert len({fingerprint(t, CFG) for t in (task, check, drift)}) == 3
+    assert CFG.to_dict()["physics_trials"] == 0  # every key of the config too
+
+
+def _as_0_1_0_wrote_it(meta: dict) -> dict:
+    """A manifest (or a shard's json) as ncd-bench 0.1.0 wrote it: format version 1."""
+    return {**meta, "format_version": 1}
+
+
+def test_data_of_another_format_version_are_refused_naming_it(
     dataset: Path, task: TaskConfig, tmp_path: Path
 ) -> None:
-    # The shipped weights' data (tasks/train_scenes.yaml keeps the checks off) keep the
-    # fingerprint they had before the checks existed (docs/datagen.md).
-    assert fingerprint(load_task("train_scenes"), DatagenConfig()) == "d2b051a743207cd7"
-    on = task.replace(placement=replace(task.placement, redraw_start_contacts=True))
-    off = task.replace(placement=replace(task.placement, **PLACEMENT_ADDED_LATER))
-    assert fingerprint(on, CFG) != fingerprint(off, CFG)
-    # A manifest written before them has no such keys: its scenes are rebuilt with them off.
-    manifest = json.loads((dataset / MANIFEST_NAME).read_text())
-    stored = from_dict(TaskConfig, manifest["task"])
-    off = stored.replace(placement=replace(stored.placement, **PLACEMENT_ADDED_LATER))
-    for key in (*PLACEMENT_ADDED_LATER, "settle_drift"):
-        del manifest["task"]["placement"][key]
-    manifest["fingerprint"] = fingerprint(off, from_dict(DatagenConfig, manifest["config"]))
-    (tmp_path / MANIFEST_NAME).write_text(json.dumps(manifest))
-    rebuilt, _, _ = shard_recipe(tmp_path)
-    assert rebuilt.placement == off.placement
+    """A folder of 0.1.0 (format version 1: fingerprints that left out the keys added later)
+    is neither read (recipe, training, mining, the dataset), nor resumed by datagen: the error
+    names the file, both versions and says to regenerate."""
+    from ncd_bench.models.mining import mine_candidates
+    from ncd_bench.models.train import _load_scenes
+    from ncd_bench.shards import FORMAT_VERSION, load_manifest
+
+    assert FORMAT_VERSION == 2 and load_manifest(dataset)["format_version"] == FORMAT_VERSION
+    old = tmp_path / "old"
+    shutil.copytree(dataset, old)
+    manifest = json.loads((old / MANIFEST_NAME).read_text())
+    (old / MANIFEST_NAME).write_text(json.dumps(_as_0_1_0_wrote_it(manifest)))
+    message = (
+        rf"{old / MANIFEST_NAME}: data format version 1, but this version of ncd-bench reads "
+        rf"version {FORMAT_VERSION} only .*regenerate the data"
+    )
+    with pytest.raises(NcdBenchError, match=message):
+        shard_recipe(old)
+    with pytest.raises(NcdBenchError, match=message):
+        GraspSceneDataset(old)
+    with pytest.raises(NcdBenchError, match=message):
+        _load_scenes(old, None)  # type: ignore[arg-type]  # refused before the config is read
+    with pytest.raises(NcdBenchError, match=message):
+        mine_candidates("no-weights.pt", old, tmp_path / "mined")
+    (old / "scene_00000.json").write_text(json.dumps(_as_0_1_0_wrote_it(_meta(dataset))))
+    with pytest.raises(NcdBenchError, match=r"scene_00000\.json: data format version 1"):
+        generate_dataset(task, 1, old, progress=False, cfg=CFG)
+    assert (
+        load_shard(old / "scene_00000.npz").keys() == load_shard(dataset / "scene_00000.npz").keys()
+    )
 
 
 def test_the_executor_section_enters_the_fingerprint_only_with_physics_trials() -> None:
     task, trials = load_task("train_scenes"), DatagenConfig(physics_trials=6)
-    # At the values of before the section: the fingerprints of then (the commit before it).
-    assert fingerprint(task, DatagenConfig()) == "d2b051a743207cd7"
-    assert fingerprint(task, trials) == "990c1693be0454fc"
     other = task.replace(executor=replace(task.executor, success_height=0.15))
-    assert fingerprint(other, DatagenConfig()) == "d2b051a743207cd7"  # labels do not use it
-    assert fingerprint(other, trials) != "990c1693be0454fc"  # trial outcomes do
+    assert fingerprint(other, DatagenConfig()) == fingerprint(task, DatagenConfig())  # labels
+    assert fingerprint(other, trials) != fingerprint(task, trials)  # trial outcomes use it
+    assert fingerprint(task, trials) != fingerprint(task, DatagenConfig())
 
 
 # --- physics trials ----------------------------------------------------------------------------
@@ -376,7 +406,6 @@ def test_physics_trials_execute_label_candidates_and_leave_the_rest_of_the_shard
 ) -> None:
     from ncd_bench.datagen import TRIAL_KEYS
 
-    assert "physics_trials" not in CFG.to_dict()  # data of before the option keep their hash
     cfg = replace(CFG, physics_trials=6)
     assert fingerprint(task, cfg) != fingerprint(task, CFG)
     # Trial outcomes depend on the simulated gripper (labels do not): its revision is named.

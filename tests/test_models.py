@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -35,6 +36,7 @@ from ncd_bench.models.evaluate import evaluate_ncd, ncd_eval_markdown
 from ncd_bench.models.losses import LossConfig, _ncd_pairs, scene_loss
 from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
 from ncd_bench.models.network import (
+    WEIGHTS_FORMAT,
     ModelConfig,
     NCDGraspNet,
     _dict_hash,
@@ -235,6 +237,17 @@ def test_train_writes_curves_checkpoints_and_resumes(dataset: Path, tmp_path: Pa
     other, _ = load_train_config(cfg_path, epochs=4, lr=0.01)
     with pytest.raises(NcdBenchError, match="lr"):
         train(other, base, resume=True, progress=False)
+    # Checkpoints and model.pt are of the weight format, with the complete model config.
+    ckpt = torch.load(run / "last.pt", weights_only=False)
+    assert ckpt["format"] == WEIGHTS_FORMAT and ckpt["config"] == cfg.model.to_dict()
+    blob = torch.load(final, weights_only=True)
+    assert blob["format"] == WEIGHTS_FORMAT and blob["config"] == cfg.model.to_dict()
+    assert set(blob["config"]) == {f.name for f in dataclasses.fields(ModelConfig)}
+    # A checkpoint of another format (0.1.0's had none) is refused, saying what to do.
+    del ckpt["format"]
+    torch.save(ckpt, run / "last.pt")
+    with pytest.raises(NcdBenchError, match=r"last\.pt: checkpoint format None.*without --resume"):
+        train(cfg3, base, resume=True, progress=False)
     # A fresh run in the folder starts clean: a later resume cannot pick up the old checkpoint.
     train(cfg, base, progress=False)
     rows = list(csv.DictReader((run / "metrics.csv").open()))
@@ -419,9 +432,9 @@ def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
         load_model(tmp_path / "missing.pt")
 
 
-def test_smaller_heads_round_trip_and_defaults_keep_the_shipped_hashes(tmp_path: Path) -> None:
-    """The later size options: a smaller head saves and loads with its own hash; at the
-    defaults they are left out, so the shipped files' stored hashes are today's config hashes."""
+def test_smaller_heads_round_trip_and_the_shipped_files_store_every_key(tmp_path: Path) -> None:
+    """The later size options: a smaller head saves and loads with its own hash; the shipped
+    files are of the current format, with every key of their config stored."""
     small = replace(ModelConfig(), detector=DetectorConfig(local_hidden=16, op_hidden=96))
     assert config_hash(small) != config_hash(ModelConfig())
     model = NCDGraspNet(small)
@@ -435,10 +448,13 @@ def test_smaller_heads_round_trip_and_defaults_keep_the_shipped_hashes(tmp_path:
     voxels = torch.rand(1, 8, *GridSpec().shape)
     shapes = [f.shape for f in NCDGraspNet(small).backbone(voxels)]
     assert [f.shape for f in NCDGraspNet(light).backbone(voxels)] == shapes
-    for name in ("ncd_procedural.pt", "ncd_procedural_body.pt"):
-        path = Path(__file__).parents[1] / "ncd_bench" / "models" / "weights" / name
+    for path in sorted(SHIPPED_WEIGHTS.parent.glob("*.pt")):
         blob = torch.load(path, weights_only=True)
-        assert config_hash(load_model(path)[0].cfg) == blob["config_hash"]
+        cfg = load_model(path)[0].cfg
+        assert blob["format"] == WEIGHTS_FORMAT and blob["config"] == cfg.to_dict(), path
+        assert set(blob["config"]) == {f.name for f in dataclasses.fields(ModelConfig)}
+        assert set(blob["config"]["detector"]) == {f.name for f in dataclasses.fields(cfg.detector)}
+        assert config_hash(cfg) == blob["config_hash"]
 
 
 def _grouped_points(sampling: str) -> torch.Tensor:
@@ -552,21 +568,131 @@ def test_unknown_cylinder_sampling_is_rejected() -> None:
         DetectorConfig(cylinder_sampling="random")
 
 
-def test_format1_weights_load_with_nearest_grouping(tmp_path: Path) -> None:
-    # The first weight files had no cylinder_sampling: they grouped nearest points.
-    model = NCDGraspNet(ModelConfig(detector=DetectorConfig(cylinder_sampling="nearest")))
-    path = tmp_path / "v1.pt"
-    save_model(path, model)
+def _upgrade_script():
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "bench" / "upgrade_weights.py"
+    spec = importlib.util.spec_from_file_location("upgrade_weights", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _old_layout(blob: dict, fmt: int, drop: dict) -> dict:
+    """``blob`` (a saved file) as format ``fmt`` wrote it: the keys of ``drop`` (model keys;
+    ``"detector"``: a list of detector keys) left out of the config, the hash of what is left."""
+    config = json.loads(json.dumps(blob["config"]))
+    for key in drop.get("detector", ()):
+        del config["detector"][key]
+    for key in (k for k in drop if k != "detector"):
+        del config[key]
+    return {**blob, "format": fmt, "config": config, "config_hash": _dict_hash(config)}
+
+
+def test_weights_of_an_older_format_are_refused_naming_the_upgrade(tmp_path: Path) -> None:
+    path = tmp_path / "v2.pt"
+    save_model(path, NCDGraspNet())
     blob = torch.load(path, weights_only=True)
-    del blob["config"]["detector"]["cylinder_sampling"]
-    blob["format"], blob["config_hash"] = 1, _dict_hash(blob["config"])
-    torch.save(blob, path)
-    loaded, _ = load_model(path)
-    assert loaded.cfg.detector.cylinder_sampling == "nearest"
-    blob["format"] = 99
-    torch.save(blob, path)
-    with pytest.raises(NcdBenchError, match="weight format 99"):
+    torch.save(_old_layout(blob, 2, {"ncd_region": 1, "detector": ["op_hidden"]}), path)
+    with pytest.raises(NcdBenchError) as err:
         load_model(path)
+    message = str(err.value)
+    assert f"{path}: weight file format 2" in message and f"format {WEIGHTS_FORMAT} only" in message
+    assert f"bench/upgrade_weights.py {path}" in message
+    torch.save({**blob, "format": 99}, path)
+    with pytest.raises(NcdBenchError, match="weight file format 99.*newer ncd-bench"):
+        load_model(path)
+    # a file of this format whose config lacks a key would take today's default: refused
+    torch.save({**_old_layout(blob, 2, {"ncd_region": 1}), "format": WEIGHTS_FORMAT}, path)
+    with pytest.raises(NcdBenchError, match="config is not complete.*ncd_region"):
+        load_model(path)
+
+
+def test_the_upgrade_script_turns_old_files_into_ones_that_plan_the_same(tmp_path: Path) -> None:
+    """A format-1 file (nearest-point grouping, one operation-head pass, no later keys) and a
+    format-2 one (the later keys left out at their defaults): upgraded, they load with the
+    values they were trained with and plan bit for bit as the model that wrote them."""
+    script = _upgrade_script()
+    rng = np.random.default_rng(0)
+    cloud = np.concatenate([rng.uniform(-0.1, 0.1, (1500, 3)) * [1, 1, 0.3] + [0, 0, 0.03]])
+    normals = rng.normal(size=cloud.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    first = ModelConfig(detector=DetectorConfig(cylinder_sampling="nearest", angle_frames=False))
+    cases = {
+        1: (
+            first,
+            {
+                "ncd_region": 1,
+                "light_decoder": 1,
+                "ncd_evidence": 1,
+                "ncd_evidence_points": 1,
+                "detector": ["cylinder_sampling", "angle_frames", "local_hidden", "op_hidden"],
+            },
+        ),
+        2: (
+            ModelConfig(),
+            {
+                "ncd_region": 1,
+                "light_decoder": 1,
+                "ncd_evidence": 1,
+                "ncd_evidence_points": 1,
+                "detector": ["local_hidden", "op_hidden"],
+            },
+        ),
+    }
+    for fmt, (cfg, drop) in cases.items():
+        torch.manual_seed(fmt)
+        model = NCDGraspNet(cfg).eval()
+        current = tmp_path / f"current{fmt}.pt"
+        save_model(current, model, {"note": fmt})
+        old, new = tmp_path / f"v{fmt}.pt", tmp_path / f"v{fmt}_upgraded.pt"
+        torch.save(_old_layout(torch.load(current, weights_only=True), fmt, drop), old)
+        assert script.main([str(old), str(new)]) == 0
+        loaded, meta = load_model(new, expected=cfg)
+        assert loaded.cfg == cfg
+        old_hash = torch.load(old, weights_only=True)["config_hash"]
+        assert meta == {"note": fmt, "upgraded_from": {"format": fmt, "config_hash": old_hash}}
+        assert torch.load(new, weights_only=True)["config_hash"] == config_hash(cfg)
+        a = model.plan(cloud, normals, rng=np.random.default_rng(1))
+        b = loaded.plan(cloud, normals, rng=np.random.default_rng(1))
+        for key in ("s_grasp", "f", "objectness", "graspness"):
+            assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
+        assert np.array_equal(a.candidates.to_array(), b.candidates.to_array())
+        assert np.array_equal(a.grasps.to_array(), b.grasps.to_array())
+        assert script.main([str(new)]) == 0  # already upgraded: nothing to do
+    # in place; a file whose hash does not match its config is not upgraded
+    assert script.main([str(old)]) == 0 and load_model(old)[0].cfg == ModelConfig()
+    bad = _old_layout(torch.load(current, weights_only=True), 2, {"ncd_region": 1})
+    torch.save({**bad, "config_hash": "0" * 16}, old)
+    assert script.main([str(old), str(new)]) == 1
+
+
+@needs_weights
+def test_the_shipped_weights_are_what_the_upgrade_makes_of_their_format_2_files(
+    tmp_path: Path,
+) -> None:
+    """The shipped files were converted once (format 2 -> 3): in their format-2 layout (the
+    later keys left out at the values of before them, as 0.1.0 saved them), the upgrade gives
+    back their config, hash and tensors."""
+    script = _upgrade_script()
+    # what 0.1.0's ModelConfig.to_dict left out, at these values
+    left_out = {"ncd_region": "gsr", "light_decoder": False, "ncd_evidence": []}
+    left_out.update(ncd_evidence_points=20_000)
+    detector_left_out = {"local_hidden": 64, "op_hidden": 256}
+    for path in sorted(SHIPPED_WEIGHTS.parent.glob("*.pt")):
+        blob = torch.load(path, weights_only=True)
+        cfg = blob["config"]
+        drop = {k: 1 for k, v in left_out.items() if cfg[k] == v}
+        drop["detector"] = [k for k, v in detector_left_out.items() if cfg["detector"][k] == v]
+        meta = {k: v for k, v in blob["meta"].items() if k != "upgraded_from"}
+        old = _old_layout({**blob, "meta": meta}, 2, drop)
+        # the format-2 file's own hash, as the conversion recorded it
+        assert blob["meta"]["upgraded_from"] == {"format": 2, "config_hash": old["config_hash"]}
+        upgraded = script.upgraded_blob(old, path.name)
+        assert upgraded["config"] == cfg and upgraded["config_hash"] == blob["config_hash"]
+        assert upgraded["meta"] == blob["meta"]
+        assert upgraded["state_dict"].keys() == blob["state_dict"].keys()
+        assert all(torch.equal(v, blob["state_dict"][k]) for k, v in upgraded["state_dict"].items())
 
 
 # --- shipped weights -------------------------------------------------------------------------
@@ -1041,8 +1167,8 @@ def test_evidence_ncd_starts_as_its_paper_ncd_and_needs_the_cloud() -> None:
         init_from(source, model)  # evidence cannot be dropped
     plan = model.plan(cloud, nrm.numpy())  # plan counts the whole cloud itself
     assert len(plan.candidates) == len(plan.f) and np.isfinite(plan.f).all()
-    # The paper NCD's hash is unchanged by the option; bad growths are clear errors.
-    assert "ncd_evidence" not in ModelConfig().to_dict() and "ncd_evidence" in cfg.to_dict()
+    # The option is stored, as every key; bad growths are clear errors.
+    assert ModelConfig().to_dict()["ncd_evidence"] == [] and cfg.to_dict()["ncd_evidence"]
     with pytest.raises(ConfigError, match="ncd_evidence"):
         ModelConfig(ncd_evidence=(0.05,))
     with pytest.raises(ConfigError, match="ncd_evidence"):

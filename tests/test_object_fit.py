@@ -85,8 +85,8 @@ def test_benchmark_and_training_piles_share_placement_robot_and_camera() -> None
     # shipped weights' data off (they do not change a pile's look, only which piles are kept).
     bench, train = load_task("real_robot_table"), load_task("train_scenes")
     ycb = load_task("real_robot_table_ycb")
-    legacy = {"redraw_start_contacts": False, "settle_check_time": 0.0}
-    assert train.placement == dataclasses.replace(bench.placement, **legacy)
+    checks_off = {"redraw_start_contacts": False, "settle_check_time": 0.0}
+    assert train.placement == dataclasses.replace(bench.placement, **checks_off)
     for section in ("placement", "robot", "camera"):
         assert getattr(bench, section) == getattr(ycb, section), section
     for section in ("robot", "camera"):

@@ -25,7 +25,6 @@ from ncd_bench.policies import (
     make_policy,
     plan_context,
     policy_identity,
-    updated_identity,
 )
 from ncd_bench.scene import Scene, generate_scene
 
@@ -135,19 +134,12 @@ def test_the_old_oracle_name_is_a_deprecated_alias_of_the_label_oracle() -> None
     with pytest.warns(FutureWarning, match="policy 'oracle' is deprecated.*now 'label-oracle'"):
         policy = make_policy("oracle")
     assert isinstance(policy, LabelOraclePolicy) and is_privileged(policy)
-    # the same policy as its new name, so an old folder's results and identity stay valid
+    # the same policy as its new name (a deprecated alias, until the next version)
     assert policy_identity(policy) == policy_identity(make_policy("label-oracle"))
-    # renamed, and the settings added since at the values that behave as before
-    assert updated_identity({"class": "OraclePolicy", "mu_max": 0.6}) == {
-        "class": "LabelOraclePolicy",
-        "mu_max": 0.6,
-        "include_without_closure": False,
-        "dense_retry": False,
-    }
-    assert updated_identity({"class": "AntipodalPolicy", "num_seeds": 400}) == {
-        "class": "AntipodalPolicy",
-        "num_seeds": 400,
-    }
+    import ncd_bench.policy_api as policy_api
+
+    # the folders of before the rename no longer resume (run.json format 3): no identity mapping
+    assert not hasattr(policy_api, "updated_identity")
     assert "oracle" not in available_policies()  # not advertised any more
 
 

@@ -25,12 +25,12 @@ def _task():
     return smoke.replace(randomize=from_dict(RandomizeConfig, RANDOMIZE, "randomize"))
 
 
-def test_a_task_without_the_section_draws_nothing_and_keeps_its_identity() -> None:
+def test_a_task_without_the_section_draws_nothing_and_says_so_in_its_identity() -> None:
     smoke = load_task("smoke")
     assert smoke.randomize is None
     assert draw_variation(smoke, 7, 31) == {}
-    assert "randomize" not in smoke.to_dict()
-    assert "randomize" in _task().to_dict()
+    assert smoke.to_dict()["randomize"] is None  # the whole task, the section as null
+    assert _task().to_dict()["randomize"] is not None
 
 
 def test_draws_are_per_seed_reproducible_and_within_the_ranges() -> None:

@@ -116,20 +116,22 @@ def test_resume_across_splits_is_refused(test_split_run: Path, tmp_path: Path) -
     run_benchmark("smoke", ["antipodal"], out, resume=True, scenes=1, split="test", progress=False)
 
 
-def test_a_run_json_of_before_the_split_resumes_as_dev(
-    test_split_run: Path, tmp_path: Path
-) -> None:
+def test_a_run_json_of_before_the_split_is_refused(test_split_run: Path, tmp_path: Path) -> None:
+    """0.1.0 read a run.json without ``protocol.split`` as a dev-seed run; such a file is of an
+    older format now (its task identity left out later keys), and ``--resume`` refuses it."""
     out = tmp_path / "old"
     shutil.copytree(test_split_run, out)
     manifest = json.loads((out / "run.json").read_text())
     del manifest["task"]["protocol"]["split"]  # as written before protocol.split
+    manifest["format"] = 2
     (out / "run.json").write_text(json.dumps(manifest))
-    run_benchmark("smoke", ["antipodal"], out, resume=True, scenes=1, progress=False)
-    assert json.loads((out / "run.json").read_text())["task"]["protocol"]["split"] == "dev"
-    with pytest.raises(NcdBenchError, match=r"protocol\.split"):
-        run_benchmark(
-            "smoke", ["antipodal"], out, resume=True, scenes=1, split="test", progress=False
-        )
+    with pytest.raises(NcdBenchError, match=r"run\.json format 2, .* resumes format 3 only"):
+        run_benchmark("smoke", ["antipodal"], out, resume=True, scenes=1, progress=False)
+    # a run.json of this format without the key (edited by hand): another task, named
+    manifest["format"] = 3
+    (out / "run.json").write_text(json.dumps(manifest))
+    with pytest.raises(NcdBenchError, match=r"protocol\.split differ\); use another --out"):
+        run_benchmark("smoke", ["antipodal"], out, resume=True, scenes=1, progress=False)
 
 
 # --- per-split reporting ---------------------------------------------------------------------

@@ -40,7 +40,7 @@ from ncd_bench.grasp import GraspBatch
 from ncd_bench.io_utils import atomic_path, atomic_write_text
 from ncd_bench.models.network import InferenceConfig, NCDGraspNet, load_model
 from ncd_bench.process_pool import spawn_pool
-from ncd_bench.shards import MANIFEST_NAME, load_shard
+from ncd_bench.shards import load_manifest, load_shard
 
 __all__ = ["MINED_NAME", "MiningConfig", "load_mined", "mine_candidates"]
 
@@ -94,15 +94,12 @@ def mine_candidates(
     ``out`` are kept. ``workers`` > 1 mines shards in that many processes (one thread each).
 
     Raises:
-        NcdBenchError: no datagen manifest in ``data``, or ``out`` mined from other data,
-            weights or settings.
+        NcdBenchError: no datagen manifest in ``data`` (or one of another format version), or
+            ``out`` mined from other data, weights or settings.
     """
     cfg = cfg or MiningConfig()
     weights, data, out = Path(weights), Path(data), Path(out)
-    manifest_path = data / MANIFEST_NAME
-    if not manifest_path.is_file():
-        raise NcdBenchError(f"{data}: no {MANIFEST_NAME}; is it an ncd-bench datagen folder?")
-    data_manifest = json.loads(manifest_path.read_text())
+    data_manifest = load_manifest(data)  # none, or one of another format version: refused
     load_model(weights)  # fails early and clearly on missing or mismatched weights
     recipe = {
         "data_fingerprint": data_manifest["fingerprint"],

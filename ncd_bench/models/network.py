@@ -8,9 +8,11 @@
 
 With ``use_ncd=False`` the same network ranks by ``s_grasp`` alone: the ``grasp-only`` baseline.
 
-Weights are saved with their :class:`ModelConfig` and its hash (:func:`save_model`); loading
-(:func:`load_model`) rebuilds the model from the stored config and refuses a file whose config
-does not match the one asked for, or whose hash does not match its own config.
+Weights are saved with their complete :class:`ModelConfig` (every key) and its hash
+(:func:`save_model`, format :data:`WEIGHTS_FORMAT`); loading (:func:`load_model`) rebuilds the
+model from the stored config and refuses a file of another format (``bench/upgrade_weights.py``
+upgrades older ones), one whose config does not match the one asked for, or whose hash does not
+match its own config.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import torch
 from torch import nn
 
 from ncd_bench.collision import COLLISION_REGIONS, PointIndex
-from ncd_bench.config import from_dict
+from ncd_bench.config import differing_keys, from_dict
 from ncd_bench.exceptions import ConfigError, NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
@@ -51,20 +53,11 @@ __all__ = [
 ]
 
 #: Version of the weight-file layout. 2: the detector config names its cylinder sampling and
-#: whether the operation head runs per angle frame.
-WEIGHTS_FORMAT = 2
-#: What files from before those detector keys existed did (format 1: nearest-point grouping,
-#: one operation-head pass for all angles); a stored config without a key gets its value here.
-_LEGACY_DETECTOR = {"cylinder_sampling": "nearest", "angle_frames": False}
-#: Detector sizes added later: left out of a config's dict (and hash) at these values, the ones
-#: every file from before them has (so those files keep their hashes and load as trained).
-_LATER_DETECTOR_DEFAULTS = {"local_hidden": 64, "op_hidden": 256}
-#: The same for the model's own options.
-_LATER_MODEL_DEFAULTS: dict[str, Any] = {
-    "light_decoder": False,
-    "ncd_evidence": [],
-    "ncd_evidence_points": 20_000,
-}
+#: whether the operation head runs per angle frame. 3: the stored config holds every key of
+#: :class:`ModelConfig` (formats 1 and 2 left out the keys added later at the values of before
+#: them). :func:`load_model` loads this format only; ``bench/upgrade_weights.py`` upgrades a
+#: file of format 1 or 2, with the values those files were trained with.
+WEIGHTS_FORMAT = 3
 #: Largest growth [m] of ``ModelConfig.ncd_evidence``; shrinking is bounded by half the finger
 #: width (the fingers' boxes vanish there, ``collision.grown_gsr``).
 MAX_EVIDENCE_GROW = 0.01
@@ -171,18 +164,8 @@ class ModelConfig:
             raise ConfigError("model.ncd_evidence: counts the paper's GSR; use ncd_region: gsr")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (lists for tuples). Options added after weights were shipped are left out
-        at their defaults, so a config's hash is the one it had before the option existed."""
-        data = json.loads(json.dumps(dataclasses.asdict(self)))
-        if data["ncd_region"] == "gsr":
-            del data["ncd_region"]
-        for key, default in _LATER_MODEL_DEFAULTS.items():
-            if data[key] == default:
-                del data[key]
-        for key, default in _LATER_DETECTOR_DEFAULTS.items():
-            if data["detector"][key] == default:
-                del data["detector"][key]
-        return data
+        """Plain data (lists for tuples), every key (what a weight file stores)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
@@ -481,8 +464,9 @@ def load_model(
     """Load :func:`save_model` weights; returns the model (eval mode) and the file's meta.
 
     Raises:
-        NcdBenchError: missing file, unknown format, a hash that does not match the stored
-            config, or a stored config that differs from ``expected``.
+        NcdBenchError: missing file, another format than :data:`WEIGHTS_FORMAT` (the message
+            names the upgrade), a hash that does not match the stored config, a stored config
+            that is not complete, or one that differs from ``expected``.
     """
     path = Path(path)
     if not path.is_file():
@@ -496,18 +480,31 @@ def load_model(
     if not isinstance(blob, dict) or "config" not in blob:
         raise NcdBenchError(f"{path}: not an ncd-bench weight file (no config)")
     fmt = blob.get("format")
-    if fmt not in (1, WEIGHTS_FORMAT):
-        raise NcdBenchError(f"{path}: weight format {fmt}, expected {WEIGHTS_FORMAT} (or 1)")
+    if isinstance(fmt, int) and fmt > WEIGHTS_FORMAT:
+        raise NcdBenchError(
+            f"{path}: weight file format {fmt}, but this version of ncd-bench loads format "
+            f"{WEIGHTS_FORMAT} only (the file is of a newer ncd-bench: update ncd-bench)"
+        )
+    if fmt != WEIGHTS_FORMAT:
+        raise NcdBenchError(
+            f"{path}: weight file format {fmt}, but this version of ncd-bench loads format "
+            f"{WEIGHTS_FORMAT} only; upgrade the file (formats 1 and 2) with "
+            f"`python bench/upgrade_weights.py {path} UPGRADED.pt` (bench/ of the ncd-bench "
+            "source tree; see CHANGELOG.md), or retrain (make train)"
+        )
     stored = blob["config"]
     got = _dict_hash(stored)
     if got != blob.get("config_hash"):
         raise NcdBenchError(
             f"{path}: config hash {blob.get('config_hash')} does not match its config ({got})"
         )
-    # Keys an older file lacks take the value that file was trained with, not today's default.
-    legacy = {**_LEGACY_DETECTOR, **_LATER_DETECTOR_DEFAULTS}
-    stored = {**_LATER_MODEL_DEFAULTS, **stored, "detector": {**legacy, **stored["detector"]}}
     cfg = ModelConfig.from_dict(stored)
+    if cfg.to_dict() != stored:  # a key left out would take today's default, not the trained one
+        differ = differing_keys(stored, cfg.to_dict())
+        raise NcdBenchError(
+            f"{path}: its config is not complete ({', '.join(differ[:6])} missing or not as "
+            f"save_model writes them): not a format-{WEIGHTS_FORMAT} weight file"
+        )
     got = config_hash(cfg)
     if expected is not None and config_hash(expected) != got:
         raise NcdBenchError(

@@ -9,9 +9,11 @@
   loss of eq. 16 (:func:`~ncd_bench.models.losses.scene_loss`);
 * after each epoch: validation losses and the NCD's accuracy on every NCD pair of the held-out
   scenes, one row in ``metrics.csv``, the curves in ``curves.png``, and a checkpoint
-  ``last.pt`` (model, optimizer, schedule, random state), written atomically. ``--resume``
-  continues from it, so a crash loses at most one epoch; the run ends with ``model.pt``
-  (weights + config hash + how they were made, :func:`~ncd_bench.models.network.save_model`).
+  ``last.pt`` (model, optimizer, schedule, random state, the weight format and the complete
+  model config), written atomically. ``--resume`` continues from it (a checkpoint of another
+  format is refused), so a crash loses at most one epoch; the run ends with ``model.pt``
+  (weights + complete config and its hash + how they were made, in the weight format
+  :data:`~ncd_bench.models.network.WEIGHTS_FORMAT`, :func:`~ncd_bench.models.network.save_model`).
 
 CPU by default (``device: auto`` takes CUDA when present). Seeds are fixed, so a rerun on the
 same machine and data gives the same weights (up to the non-determinism of threaded kernels).
@@ -44,6 +46,7 @@ from ncd_bench.models.evaluate import binary_metrics
 from ncd_bench.models.losses import LossConfig, ncd_labels, scene_loss
 from ncd_bench.models.mining import load_mined
 from ncd_bench.models.network import (
+    WEIGHTS_FORMAT,
     ModelConfig,
     NCDGraspNet,
     config_hash,
@@ -52,7 +55,7 @@ from ncd_bench.models.network import (
     save_model,
 )
 from ncd_bench.models.targets import SceneTargets
-from ncd_bench.shards import MANIFEST_NAME, load_shard
+from ncd_bench.shards import MANIFEST_NAME, load_manifest, load_shard
 
 __all__ = ["TrainConfig", "load_train_config", "train"]
 
@@ -324,7 +327,7 @@ def _load_scenes(
             f"no training data at {data} ({MANIFEST_NAME} missing); make it with "
             "`ncd-bench datagen TASK --scenes N --out DIR`"
         )
-    manifest = json.loads(manifest_path.read_text())
+    manifest = load_manifest(data)  # data of another format version: refused
     names = sorted(p.name for p in data.glob("scene_*.npz"))
     if cfg.max_scenes is not None:
         names = names[: cfg.max_scenes]
@@ -460,13 +463,6 @@ def _run_identity(cfg: TrainConfig, manifest: dict[str, Any]) -> dict[str, Any]:
     data = cfg.to_dict()
     for key in ("data", "out", "init", "candidates", "epochs", "max_minutes", "threads", "device"):
         data.pop(key, None)
-    # checkpoints from before these options resume as before
-    if not data.get("train_only_ncd"):
-        data.pop("train_only_ncd", None)
-    if not data["model"].get("ncd_evidence"):
-        data["model"].pop("ncd_evidence", None)
-    if not data["loss"].get("trial_quality"):
-        data["loss"].pop("trial_quality", None)
     data["data_fingerprint"] = manifest.get("fingerprint")
     data["init"] = cfg.init is not None
     data["candidates"] = cfg.candidates is not None
@@ -526,10 +522,16 @@ def train(
     run_id = _run_identity(cfg, manifest)
     if resume and ckpt.is_file():
         state = torch.load(ckpt, map_location=device, weights_only=False)
+        if state.get("format") != WEIGHTS_FORMAT:
+            raise NcdBenchError(
+                f"{ckpt}: checkpoint format {state.get('format')}, but this version of "
+                f"ncd-bench resumes format {WEIGHTS_FORMAT} only; train again without --resume "
+                "(or finish the run with the ncd-bench version that started it)"
+            )
         if state["config_hash"] != config_hash(cfg.model):
             raise NcdBenchError(f"{ckpt} is a checkpoint of another model config; use a new out")
-        stored = state.get("run")  # absent in checkpoints written before it was recorded
-        if stored is not None and stored != run_id:
+        stored = state["run"]
+        if stored != run_id:
             differ = differing_keys(stored, run_id)
             raise NcdBenchError(
                 f"{ckpt} is a checkpoint of another training config ({', '.join(differ)} "
@@ -610,6 +612,8 @@ def train(
                 "optimizer": opt.state_dict(),
                 "epoch": epoch + 1,
                 "elapsed": time.time() - t_start,
+                "format": WEIGHTS_FORMAT,
+                "config": cfg.model.to_dict(),
                 "config_hash": config_hash(cfg.model),
                 "run": run_id,
             },
