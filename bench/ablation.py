@@ -5,7 +5,7 @@ regularizer): train it (resumable; skipped when its ``model.pt`` exists), then
 
 * AP_mu, AP_0.8, AP_0.4 on the task's scenes, per object split (seen / novel), with the
   paper's k = 5 x objects (``ncd_bench.evaluation.evaluate_ap_task``);
-* the real-robot protocol (``ncd_bench.bench.run_benchmark``): success rate and attempts with a
+* the real-robot protocol (``ncd_bench.runner.run_benchmark``): success rate and attempts with a
   collision.
 
 The grasp-only variant is ranked by ``s_grasp`` (``grasp-only@weights``), every other one by
@@ -24,11 +24,11 @@ import json
 from functools import partial
 from pathlib import Path
 
-from ncd_bench.bench import run_benchmark
 from ncd_bench.evaluation import evaluate_ap_task
 from ncd_bench.models.policy import LearnedPolicy
 from ncd_bench.models.train import load_train_config, train
 from ncd_bench.policies import register_policy
+from ncd_bench.runner import run_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "tasks" / "train" / "ablation"

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ncd_bench.bench import run_benchmark
+from ncd_bench.runner import run_benchmark
 
 
 def main() -> None:

@@ -10,11 +10,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ncd_bench.world_bench import run_world_bench  # noqa: E402
+from ncd_bench.world_timing import run_world_timing  # noqa: E402
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", default="real_robot_table")
     parser.add_argument("--scenes", type=int, default=5)
     args = parser.parse_args()
-    run_world_bench(args.task, n_scenes=args.scenes)
+    run_world_timing(args.task, n_scenes=args.scenes)

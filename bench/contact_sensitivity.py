@@ -24,8 +24,8 @@ import json  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-from ncd_bench.bench import run_benchmark  # noqa: E402
 from ncd_bench.config import load_task  # noqa: E402
+from ncd_bench.runner import run_benchmark  # noqa: E402
 
 #: name -> robot keys changed from the task's (the first row is the task itself).
 VARIANTS: dict[str, dict[str, Any]] = {

@@ -20,9 +20,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ncd_bench.bench import run_benchmark
 from ncd_bench.models.policy import LearnedPolicy, default_weights
 from ncd_bench.policies import register_policy
+from ncd_bench.runner import run_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 

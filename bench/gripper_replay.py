@@ -8,7 +8,7 @@ all on collisions? This script removes every difference but the gripper:
    gripper (scene **A**) and, with the same seed, with Menagerie's (scene **B**); their settled
    object poses are compared, then B's objects get A's exact state (qpos and qvel), so both
    execute from identical object poses;
-2. each attempt is planned in A exactly as ``ncd_bench.bench.run_scene`` plans it (same capture
+2. each attempt is planned in A exactly as ``ncd_bench.runner.run_scene`` plans it (same capture
    and policy random streams, same ``PlanContext`` with the failed grasps); A executes the best
    reachable grasp of the ranked list, as the bench does, and B executes that same grasp from
    A's object state just before it;
@@ -83,7 +83,6 @@ import numpy as np  # noqa: E402
 
 from ncd_bench import executor as executor_lib  # noqa: E402
 from ncd_bench import robot as robot_lib  # noqa: E402
-from ncd_bench.bench import _read_jsonl  # noqa: E402
 from ncd_bench.config import TaskConfig, load_task  # noqa: E402
 from ncd_bench.episode import MAX_REACHABILITY_TRIES  # noqa: E402
 from ncd_bench.executor import AttemptResult, ExecutorConfig, GraspOutcome  # noqa: E402
@@ -91,6 +90,7 @@ from ncd_bench.grasp import GraspBatch  # noqa: E402
 from ncd_bench.gripper import MAX_WIDTH  # noqa: E402
 from ncd_bench.policies import make_policy  # noqa: E402
 from ncd_bench.robot import HOME_Q, Robot  # noqa: E402
+from ncd_bench.runner import _read_jsonl  # noqa: E402
 from ncd_bench.scene import Scene, apply_physics_variation, build_model, generate_scene  # noqa: E402
 
 GRIPPERS = ("ncd", "menagerie")
@@ -643,9 +643,9 @@ def replay_scene(
     backend: str = "auto",
 ) -> list[Record]:
     """Replay one scene's attempts (see the module docstring); returns the records."""
-    from ncd_bench.bench import observe_and_plan
     from ncd_bench.episode import objects_on_table
-    from ncd_bench.perception import Camera
+    from ncd_bench.runner import observe_and_plan
+    from ncd_bench.wrist_camera import WristCamera
 
     seed = task.protocol.scene_seed(scene_index)
     policy = make_policy(policy_name)
@@ -657,7 +657,7 @@ def replay_scene(
     failed: list[GraspBatch] = []
     n_attempts = task.protocol.attempts_per_scene if attempts is None else attempts
     configs = variant_configs(task.executor)
-    with Camera(scene_a, backend=backend, rgb=False) as camera:
+    with WristCamera(scene_a, backend=backend, rgb=False) as camera:
         for attempt in range(n_attempts):
             left = objects_on_table(scene_a)
             if not left and task.protocol.stop_when_clear:

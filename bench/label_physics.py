@@ -174,7 +174,7 @@ def main() -> None:
 
     from ncd_bench.assets import load_object_set
     from ncd_bench.assets.families import FAMILY_NAMES, TRAIN_SEEDS, instance_name
-    from ncd_bench.bench import _single_threaded_worker
+    from ncd_bench.runner import _single_threaded_worker
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="real_robot_table", help="placement, robot, camera")

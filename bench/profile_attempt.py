@@ -23,15 +23,15 @@ import statistics
 import time
 from pathlib import Path
 
-from ncd_bench.bench import SceneJob, run_scene
 from ncd_bench.config import load_task
 from ncd_bench.provenance import cpu_model
+from ncd_bench.runner import SceneJob, run_scene
 from ncd_bench.scene import load_task_assets
 
 #: Stage -> (file suffix, function name) whose cumulative time it is; "tottime" entries count a
 #: function's own time (MuJoCo's C calls).
 STAGES = {
-    "capture": ("perception.py", "capture", "cumtime"),
+    "capture": ("wrist_camera.py", "capture", "cumtime"),
     "  rendering (MuJoCo off-screen)": ("rendering.py", "render_depth", "cumtime"),
     "  depth noise model": ("camera_model.py", "apply_depth_noise", "cumtime"),
     "  TSDF fusion + cloud": ("fusion.py", "fuse_views", "cumtime"),

@@ -3,7 +3,7 @@
 Data flows through the package in this order::
 
     assets/ (object sets, CoACD cache) -> scene (clutter on the table, UR10 + 2F-85)
-      -> camera_model / rendering / fusion / perception (wrist depth views, fused cloud)
+      -> camera_model / rendering / fusion / wrist_camera (wrist depth views, fused cloud)
       -> grasp / collision (the grasp type, the exact collision function)
       -> policies -> executor -> metrics
 

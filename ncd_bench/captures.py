@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 
 from ncd_bench.assets import ObjectAsset
-from ncd_bench.bench import run_identity
 from ncd_bench.config import TaskConfig
 from ncd_bench.exceptions import NcdBenchError
-from ncd_bench.perception import Camera
+from ncd_bench.runner import run_identity
 from ncd_bench.scene import generate_scene, load_task_assets
+from ncd_bench.wrist_camera import WristCamera
 
 #: The files :func:`capture_scene` writes.
 SCENE_FILES = ("scene.json", "camera.json", "depth.npy", "depth.png", "rgb.png", "points.npy")
@@ -43,7 +43,7 @@ def capture_scene(
     t0 = time.perf_counter()
     scene = generate_scene(task, seed, pool)
     t1 = time.perf_counter()
-    with Camera(scene, backend=backend) as camera:
+    with WristCamera(scene, backend=backend) as camera:
         obs = camera.capture(np.random.default_rng([seed, 1]))
         render_backend = camera.renderer.backend
     t2 = time.perf_counter()

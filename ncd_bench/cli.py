@@ -332,9 +332,9 @@ def _cmd_export_mjcf(args: argparse.Namespace) -> int:
 
 
 def _cmd_time_world(args: argparse.Namespace) -> int:
-    from ncd_bench.world_bench import run_world_bench
+    from ncd_bench.world_timing import run_world_timing
 
-    run_world_bench(args.task, n_scenes=args.scenes, out=args.out)
+    run_world_timing(args.task, n_scenes=args.scenes, out=args.out)
     return 0
 
 
@@ -458,7 +458,7 @@ def _cmd_policies(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ncd_bench.bench import check_regression, load_baseline, run_benchmark
+    from ncd_bench.runner import check_regression, load_baseline, run_benchmark
 
     if args.check is not None:  # read before the run, not after it
         load_baseline(args.check)

@@ -6,7 +6,7 @@ One shard per training scene. Scene ``i`` of a task uses the seed
 objects never appear in training data, evaluation scenes may contain them. Per scene:
 
 1. **Scene and observation.** :func:`~ncd_bench.scene.generate_scene`, then one multi-view
-   capture with the depth noise on (:class:`~ncd_bench.perception.Camera`; whatever the task's
+   capture with the depth noise on (:class:`~ncd_bench.wrist_camera.WristCamera`; whatever the task's
    ``camera.noise`` says, when ``DatagenConfig.camera_noise`` is set): the fused, noisy cloud a
    policy sees. At most ``max_points`` of its points are kept (uniform random subsample).
 2. **Analytic grasp labels** on the ground-truth meshes: :func:`~ncd_bench.labels.label_scene`
@@ -94,7 +94,6 @@ from ncd_bench.grasp_trials import (
 from ncd_bench.io_utils import atomic_path
 from ncd_bench.labels import label_scene
 from ncd_bench.ncd_pairs import scene_ncd_pairs
-from ncd_bench.perception import Camera
 from ncd_bench.point_labels import label_grasp_points, point_labels
 from ncd_bench.process_pool import spawn_pool
 from ncd_bench.scene import SceneGenerationError, generate_scene
@@ -123,6 +122,7 @@ from ncd_bench.shards import (
     split_task,
     validate_shard,
 )
+from ncd_bench.wrist_camera import WristCamera
 
 __all__ = [
     "FORMAT_VERSION",
@@ -212,7 +212,7 @@ def generate_scene_data(
 
     scene = generate_scene(task, seed, pool)
     lap("scene_s")
-    with Camera(scene, backend=backend, rgb=False) as camera:
+    with WristCamera(scene, backend=backend, rgb=False) as camera:
         obs = camera.capture(rng_capture)
     cloud_points, cloud_normals = obs.cloud.points, obs.cloud.normals
     if len(cloud_points) > cfg.max_points:

@@ -1,7 +1,7 @@
 """One scene of the benchmark protocol, attempt by attempt: the loop the runner and the env share.
 
 :class:`Episode` holds one scene's protocol state and runs its attempts the one way
-``ncd-bench bench`` (:func:`ncd_bench.bench.run_scene`) and ``NCDGrasp-v0``
+``ncd-bench bench`` (:func:`ncd_bench.runner.run_scene`) and ``NCDGrasp-v0``
 (:class:`ncd_bench.envs.ncd_grasp.NCDGraspEnv`) both run them:
 
 1. :meth:`Episode.observe`: re-image the scene with the attempt's capture stream;
@@ -34,11 +34,11 @@ from ncd_bench.executor import AttemptResult, GraspOutcome, execute_grasp
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import MAX_WIDTH
 from ncd_bench.observation import Observation
-from ncd_bench.perception import Camera
 from ncd_bench.policy_api import PlanContext, Policy, plan_context
 from ncd_bench.robot import HOME_Q
 from ncd_bench.scene import Scene
 from ncd_bench.table import OFF_TABLE_Z
+from ncd_bench.wrist_camera import WristCamera
 
 #: How many of a policy's ranked grasps are tried for reachability before giving up.
 MAX_REACHABILITY_TRIES = 20
@@ -107,7 +107,7 @@ class Episode:
         task: TaskConfig,
         scene: Scene,
         seed: int,
-        camera: Camera,
+        camera: WristCamera,
         max_attempts: int | None = None,
         scene_index: int | None = None,
     ) -> None:

@@ -22,9 +22,9 @@ from ncd_bench import metrics
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.label_config import LabelConfig
 from ncd_bench.labels import evaluate_grasps
-from ncd_bench.perception import Camera
 from ncd_bench.policy_api import is_privileged, make_policy, plan_context
 from ncd_bench.scene import generate_scene, load_task_assets, resolve_object_set
+from ncd_bench.wrist_camera import WristCamera
 
 K_MODES = ("paper", "graspnet")
 
@@ -85,7 +85,7 @@ def evaluate_ap_task(
         for i in tqdm(range(n_scenes), desc=f"AP {name}", disable=not progress):
             seed = task.protocol.scene_seed(i)
             scene = generate_scene(task, seed, pool)
-            with Camera(scene, rgb=False) as camera:
+            with WristCamera(scene, rgb=False) as camera:
                 obs = camera.capture(np.random.default_rng([seed, 0, 0]))
             grasps = policy.plan(
                 obs, plan_context(policy, scene, np.random.default_rng([seed, 0, 1]))

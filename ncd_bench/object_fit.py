@@ -31,11 +31,11 @@ from pathlib import Path
 from typing import Any
 
 from ncd_bench.assets import library as asset_lib
-from ncd_bench.bench import SceneJob, _single_threaded_worker, run_scene
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.policy_api import make_policy
 from ncd_bench.process_pool import spawn_pool
+from ncd_bench.runner import SceneJob, _single_threaded_worker, run_scene
 from ncd_bench.scene import resolve_object_set
 
 SEED_BASE = 500_000  # far from the benchmark's (protocol.seed + i) and datagen's seeds

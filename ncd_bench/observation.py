@@ -1,7 +1,7 @@
 """What a policy sees: the captured depth views, the cameras and the fused cloud.
 
 :class:`Observation` is the input of every policy (:mod:`ncd_bench.policy_api`); the simulated
-wrist camera makes one (:class:`ncd_bench.perception.Camera`), a remote detector rebuilds one
+wrist camera makes one (:class:`ncd_bench.wrist_camera.WristCamera`), a remote detector rebuilds one
 from a request (:mod:`ncd_bench.remote`). It is plain data and imports no MuJoCo.
 """
 

@@ -317,7 +317,7 @@ def make_policy(name: str) -> Policy:
 
 def policy_identity(policy: Policy) -> dict[str, Any]:
     """What decides a policy's grasps, as JSON data (a benchmark folder resumes only with the
-    same; :func:`ncd_bench.bench.run_benchmark`).
+    same; :func:`ncd_bench.runner.run_benchmark`).
 
     A policy with an ``identity()`` method gives its own (the learned ones: the weights' hash and
     the inference settings); a dataclass policy gives its class and init fields; any other its

@@ -1,6 +1,6 @@
 """What a run ran on: package versions, the checkout's git revision, the CPU.
 
-Plain facts about this process, for ``run.json`` (:mod:`ncd_bench.bench` decides which of them
+Plain facts about this process, for ``run.json`` (:mod:`ncd_bench.runner` decides which of them
 results depend on). Nothing here imports the simulator or torch.
 """
 

@@ -1,12 +1,12 @@
 """Results pages rendered from benchmark folders, so that published tables are generated, not typed.
 
-A benchmark folder (``ncd-bench bench --out DIR``, :func:`ncd_bench.bench.run_benchmark`) holds
+A benchmark folder (``ncd-bench bench --out DIR``, :func:`ncd_bench.runner.run_benchmark`) holds
 ``report.json`` (the per-policy statistics), ``run.json`` (what the results depend on and what
 each run or resume ran on: package versions, render backend, CPU, cores, git revision, the
 command) and ``results.jsonl`` (one record per attempt). From those this module writes:
 
 * a Markdown page (:func:`write_markdown`) with, per folder, where and how it was measured
-  and the folder's tables as ``report.md`` has them (:func:`ncd_bench.bench.report_markdown`,
+  and the folder's tables as ``report.md`` has them (:func:`ncd_bench.runner.report_markdown`,
   the one table renderer). Written into a file that has the :data:`BEGIN_MARKER` /
   :data:`END_MARKER` pair, only the part between them is replaced, so hand-written text
   around the tables survives a regeneration (``docs/results.md``, ``make results``);
@@ -28,8 +28,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from ncd_bench.bench import RUN_MANIFEST, report_markdown
 from ncd_bench.exceptions import NcdBenchError
+from ncd_bench.runner import RUN_MANIFEST, report_markdown
 
 #: The file of a finished benchmark folder that the tables come from.
 REPORT_JSON = "report.json"
@@ -275,7 +275,7 @@ def _table_cells(row: str) -> list[str]:
 
 
 def markdown_to_html(markdown: str, heading_shift: int = 0) -> str:
-    """HTML of the Markdown that :func:`~ncd_bench.bench.report_markdown` writes: headings,
+    """HTML of the Markdown that :func:`~ncd_bench.runner.report_markdown` writes: headings,
     paragraphs, pipe tables and bullet lists (not a general Markdown converter)."""
     out: list[str] = []
     paragraph: list[str] = []

@@ -25,9 +25,9 @@ import numpy.typing as npt
 from ncd_bench.assets import ObjectAsset, available_object_sets
 from ncd_bench.config import TaskConfig
 from ncd_bench.exceptions import NcdBenchError, UnknownObjectError
-from ncd_bench.perception import Camera
 from ncd_bench.scene import Scene, generate_scene, load_task_assets, resolve_object_set
 from ncd_bench.shards import STREAM_TAG, DatagenConfig, shard_recipe
+from ncd_bench.wrist_camera import WristCamera
 
 __all__ = [
     "ShardReference",
@@ -149,7 +149,7 @@ def shard_reference(folder: str | Path, index: int, backend: str = "auto") -> Sh
     # Before the capture, as shard_collision_points reads them: a capture ends in mj_forward,
     # which moves the bodies' poses by ~1e-8 m to agree with the settled qpos.
     collision = _collision_points(scene, cfg)
-    with Camera(scene, backend=backend, rgb=False, noise=False) as camera:
+    with WristCamera(scene, backend=backend, rgb=False, noise=False) as camera:
         cloud = camera.capture(np.random.default_rng(0)).cloud.points  # no noise: rng unused
     if len(cloud) > cfg.max_points:
         rng = np.random.default_rng([int(scene.seed), STREAM_TAG])

@@ -213,10 +213,10 @@ def test_a_policy_through_the_env_reproduces_the_bench(
 ) -> None:
     from dataclasses import replace
 
-    from ncd_bench.bench import SceneJob, rounded_grasp, run_scene
     from ncd_bench.config import load_task
     from ncd_bench.grasp import GraspBatch
     from ncd_bench.policies import make_policy
+    from ncd_bench.runner import SceneJob, rounded_grasp, run_scene
 
     task = load_task("smoke")
     task = task.replace(

@@ -10,9 +10,9 @@ import numpy as np
 from ncd_bench.config import load_task
 from ncd_bench.evaluation import evaluate_ap_task
 from ncd_bench.labels import evaluate_grasps
-from ncd_bench.perception import Camera
 from ncd_bench.policies import make_policy, plan_context
 from ncd_bench.scene import generate_scene
+from ncd_bench.wrist_camera import WristCamera
 
 
 def test_eval_ap_writes_the_table_and_scores_in_range(tmp_path: Path) -> None:
@@ -39,7 +39,7 @@ def test_eval_ap_writes_the_table_and_scores_in_range(tmp_path: Path) -> None:
 def test_oracle_grasps_are_ground_truth_good() -> None:
     task = load_task("smoke")
     scene = generate_scene(task, 0)
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         obs = camera.capture(np.random.default_rng(0))
     oracle = make_policy("label-oracle")
     # the context the runners build: the oracle, privileged, is handed the scene

@@ -778,7 +778,7 @@ def test_shipped_evidence_weights_keep_the_ncd_detector(shard: dict[str, np.ndar
 def test_learned_policies_run_through_the_runner_and_the_env(tmp_path: Path) -> None:
     import gymnasium as gym
 
-    from ncd_bench.bench import run_benchmark
+    from ncd_bench.runner import run_benchmark
 
     out = tmp_path / "bench"
     run_benchmark("smoke", ["ncd", "grasp-only"], out, progress=False, scenes=1)
@@ -810,13 +810,13 @@ def test_the_plan_is_the_same_whatever_torchs_thread_count() -> None:
     used to differ in the last bits; the learned policy plans on PLAN_THREADS whatever its
     caller set, and gives the caller's count back."""
     from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.perception import Camera
     from ncd_bench.policies import PlanContext
     from ncd_bench.scene import generate_scene
+    from ncd_bench.wrist_camera import WristCamera
 
     task = load_task("smoke")
     scene = generate_scene(task, task.protocol.scene_seed(0))
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         obs = camera.capture(np.random.default_rng(0))
     policy = LearnedPolicy(name="ncd")
     previous = torch.get_num_threads()

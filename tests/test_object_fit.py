@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from ncd_bench.assets.procedural import procedural_names
-from ncd_bench.bench import SceneJob, run_scene
 from ncd_bench.config import load_task
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.object_fit import SEED_BASE, measure_object_fit, single_object_task
+from ncd_bench.runner import SceneJob, run_scene
 from ncd_bench.scene import generate_scene
 
 

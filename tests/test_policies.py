@@ -15,7 +15,6 @@ from ncd_bench.config import load_task
 from ncd_bench.exceptions import NcdBenchError, PrivilegedAccessError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.observation import Observation
-from ncd_bench.perception import Camera
 from ncd_bench.policies import (
     LabelOraclePolicy,
     RandomPolicy,
@@ -27,6 +26,7 @@ from ncd_bench.policies import (
     policy_identity,
 )
 from ncd_bench.scene import Scene, generate_scene
+from ncd_bench.wrist_camera import WristCamera
 
 #: Every registered policy that is not privileged (the built-ins, and any installed entry point).
 UNPRIVILEGED = [n for n in available_policies() if not is_privileged(make_policy(n))]
@@ -96,7 +96,7 @@ def scene_and_observation() -> tuple[Scene, Observation]:
     task = load_task("smoke")
     seed = task.protocol.scene_seed(0)
     scene = generate_scene(task, seed)
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         observation = camera.capture(np.random.default_rng([seed, 0, 0]))
     return scene, observation
 
@@ -240,8 +240,8 @@ def test_privileged_must_be_a_bool() -> None:
 def test_the_runner_and_the_ap_evaluation_withhold_the_scene(
     third_party_policies: None, tmp_path: Path
 ) -> None:
-    from ncd_bench.bench import run_benchmark
     from ncd_bench.evaluation import evaluate_ap_task
+    from ncd_bench.runner import run_benchmark
 
     with pytest.raises(PrivilegedAccessError, match="'_test-peeks'"):
         run_benchmark("smoke", ["_test-peeks"], tmp_path / "bench", progress=False, scenes=1)

@@ -66,7 +66,7 @@ def test_bad_ranges_are_rejected_naming_the_key(key: str, value, message: str) -
 
 
 def test_a_randomized_scene_has_the_drawn_count_masses_frictions_and_noise() -> None:
-    from ncd_bench.perception import Camera
+    from ncd_bench.wrist_camera import WristCamera
 
     task = _task()
     seed = next(s for s in range(100) if draw_variation(task, s, 31)["placement_mode"] == "pile")
@@ -83,6 +83,6 @@ def test_a_randomized_scene_has_the_drawn_count_masses_frictions_and_noise() -> 
         assert np.allclose(m.geom_friction[geoms, 0], v["object_friction"][i])
     assert m.geom_friction[m.geom("table").id, 0] == pytest.approx(v["table_friction"])
     assert scene.to_dict()["variation"] == v
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         assert camera.noise.subpixel == v["depth_subpixel"]
         assert camera.noise.random_dropout == v["depth_dropout"]

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ncd_bench.bench import run_benchmark
 from ncd_bench.config import load_task
 from ncd_bench.exceptions import NcdBenchError, PlanFailedError, RemotePolicyError
 from ncd_bench.grasp import GraspBatch
@@ -23,6 +22,7 @@ from ncd_bench.policies import make_policy, plan_context
 from ncd_bench.remote import serve
 from ncd_bench.remote.client import RemotePolicy, parse_remote_name
 from ncd_bench.remote.wire import WireError, decode, encode, grasp_reply_array
+from ncd_bench.runner import run_benchmark
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -167,12 +167,12 @@ def _serve_in_thread(plan_fn: Callable, port: int, requests: int) -> threading.T
 
 def _observation():
     """A small real observation of the smoke task's first scene."""
-    from ncd_bench.perception import Camera
     from ncd_bench.scene import generate_scene
+    from ncd_bench.wrist_camera import WristCamera
 
     task = load_task("smoke")
     scene = generate_scene(task, task.protocol.scene_seed(0))
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         return camera.capture(np.random.default_rng(0))
 
 
@@ -228,8 +228,8 @@ def test_a_detector_that_raises_gives_a_recorded_no_grasp_attempt() -> None:
     protocol goes on to the next attempt."""
     from ncd_bench.episode import Episode
     from ncd_bench.executor import GraspOutcome
-    from ncd_bench.perception import Camera
     from ncd_bench.scene import generate_scene
+    from ncd_bench.wrist_camera import WristCamera
 
     def broken(request):
         raise RuntimeError("CUDA out of memory")
@@ -239,7 +239,7 @@ def test_a_detector_that_raises_gives_a_recorded_no_grasp_attempt() -> None:
     policy = RemotePolicy(name="broken", host="127.0.0.1", port=port, timeout_s=10)
     task = load_task("smoke")
     scene = generate_scene(task, task.protocol.scene_seed(0))
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         episode = Episode(task, scene, task.protocol.scene_seed(0), camera, scene_index=0)
         for _ in range(2):
             attempt = episode.attempt(episode.plan(policy, episode.observe()))

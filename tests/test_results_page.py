@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 
 from ncd_bench import results_page
-from ncd_bench.bench import report_markdown
 from ncd_bench.cli import main
 from ncd_bench.provenance import cpu_model, git_revision
 from ncd_bench.results_page import BEGIN_MARKER, END_MARKER, load_folder
+from ncd_bench.runner import report_markdown
 
 
 @pytest.fixture(scope="module")

@@ -16,9 +16,9 @@ from ncd_bench import assets
 from ncd_bench.cli import main
 from ncd_bench.config import TASKS_DIR, load_task
 from ncd_bench.gripper import MAX_WIDTH
-from ncd_bench.perception import Camera
 from ncd_bench.robot import HOME_Q
 from ncd_bench.scene import SceneGenerationError, generate_scene
+from ncd_bench.wrist_camera import WristCamera
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def test_fused_cloud_matches_true_geometry(pool, noise: bool) -> None:
     task = load_task("packed")
     task = task.replace(camera=type(task.camera)(**{**task.camera.__dict__, "noise": noise}))
     scene = generate_scene(task, 2, pool)
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         obs = camera.capture(np.random.default_rng(0))
     assert len(obs.views) == task.camera.views
     points = obs.cloud.points

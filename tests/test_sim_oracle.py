@@ -14,7 +14,6 @@ from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.executor import ExecutorConfig, GraspOutcome, execute_grasp
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.observation import Observation
-from ncd_bench.perception import Camera
 from ncd_bench.policies import (
     LabelOraclePolicy,
     PlanContext,
@@ -24,6 +23,7 @@ from ncd_bench.policies import (
 )
 from ncd_bench.scene import Scene, generate_scene
 from ncd_bench.sim_oracle import MAX_SIM_TRIES, SimOraclePolicy, trials_until_lift
+from ncd_bench.wrist_camera import WristCamera
 
 #: Height of the decoy grasp above the first object's centre [m]: the fingers close on air.
 DECOY_HEIGHT = 0.15
@@ -77,7 +77,7 @@ def planned() -> dict[str, Any]:
     task = load_task("smoke")
     seed = task.protocol.scene_seed(0)
     scene = generate_scene(task, seed)
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         observation = camera.capture(np.random.default_rng([seed, 0, 0]))
     policy = SimOraclePolicy(candidates=DecoyFirst())
     # the ranking the policy sees: the labels' sampling draws from the context's generator
@@ -169,7 +169,7 @@ def test_candidates_without_force_closure_come_after_every_label_good_grasp() ->
     task = load_task("smoke")
     seed = task.protocol.scene_seed(0)
     scene = generate_scene(task, seed)
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         observation = camera.capture(np.random.default_rng(0))
 
     def plan(policy):
@@ -206,7 +206,7 @@ def test_a_scene_without_candidates_is_labelled_again_densely(monkeypatch) -> No
     monkeypatch.setattr(policies_module, "label_scene", counting)
     task = load_task("smoke")
     scene = generate_scene(task, task.protocol.scene_seed(0))
-    with Camera(scene, rgb=False) as camera:
+    with WristCamera(scene, rgb=False) as camera:
         observation = camera.capture(np.random.default_rng(0))
     policy = LabelOraclePolicy(dense_retry=True)
     grasps = policy.plan(observation, plan_context(policy, scene, np.random.default_rng(3)))

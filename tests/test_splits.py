@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 from ncd_bench import datagen, object_fit
-from ncd_bench.bench import REPORT_SPLITS, build_report, report_markdown, run_benchmark
 from ncd_bench.cli import main
 from ncd_bench.config import TASKS_DIR, TEST_SEED_OFFSET, ProtocolConfig, TaskConfig, load_task
 from ncd_bench.exceptions import ConfigError, NcdBenchError
 from ncd_bench.executor import PHASES
 from ncd_bench.metrics import wilson_interval
+from ncd_bench.runner import REPORT_SPLITS, build_report, report_markdown, run_benchmark
 
 SHIPPED = sorted(p.stem for p in TASKS_DIR.glob("*.yaml"))
 

@@ -15,11 +15,11 @@ from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.gripper import DEPTH_RANGE, MAX_WIDTH
 from ncd_bench.observation import Observation
-from ncd_bench.perception import Camera
 from ncd_bench.policy_api import Policy
 from ncd_bench.rendering import RENDER_BACKENDS
 from ncd_bench.robot import WRIST_CAMERA_NAME
 from ncd_bench.scene import Scene, generate_scene, load_task_assets
+from ncd_bench.wrist_camera import WristCamera
 
 #: What each action entry is, for error messages.
 ACTION_NAMES = ("x", "y", "z", "v_x", "v_y", "v_z", "phi", "w", "d")
@@ -181,7 +181,7 @@ class NCDGraspEnv(gym.Env):
         self.backend = backend
         self._pool = load_task_assets(self.task)
         self._scene: Scene | None = None
-        self._camera: Camera | None = None
+        self._camera: WristCamera | None = None
         self._episode: Episode | None = None
         self._obs: Observation | None = None
         self._seed = 0
@@ -235,7 +235,7 @@ class NCDGraspEnv(gym.Env):
         self._scene, self._episode, self._obs = None, None, None
         # Both built before either is kept: a failed reset leaves no half-made episode.
         scene = generate_scene(self.task, self._seed, self._pool)
-        camera = Camera(scene, backend=self.backend, rgb=self.render_mode == "rgb_array")
+        camera = WristCamera(scene, backend=self.backend, rgb=self.render_mode == "rgb_array")
         self._scene, self._camera = scene, camera
         self._episode = Episode(
             self.task, scene, self._seed, camera, self.max_attempts, scene_index=scene_index

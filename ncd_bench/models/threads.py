@@ -6,7 +6,7 @@ their last bits, and near-ties then rank differently. ``ncd-bench bench --worker
 plan on one thread per worker, ``--workers 1``, ``--ray`` and the env's agents on torch's default
 (the core count): the same task and seeds gave other results on another worker count. Every
 :class:`~ncd_bench.models.policy.LearnedPolicy` now plans on :data:`PLAN_THREADS`, and
-``run.json`` records it (:mod:`ncd_bench.bench`).
+``run.json`` records it (:mod:`ncd_bench.runner`).
 
 This module imports torch only when a plan runs, so the runner can record the count without it.
 """

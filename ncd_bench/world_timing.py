@@ -19,9 +19,9 @@ import numpy as np
 
 from ncd_bench import assets as asset_lib
 from ncd_bench.config import load_task
-from ncd_bench.perception import Camera
 from ncd_bench.robot import WRIST_CAMERA_NAME
 from ncd_bench.scene import generate_scene, load_task_assets
+from ncd_bench.wrist_camera import WristCamera
 
 #: Where the third-party YCB folder sits beside a checkout (used only when present).
 SHARED_YCB = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
@@ -62,7 +62,7 @@ def _import_times(ycb_dir: Path | None) -> dict[str, Any]:
     return out
 
 
-def run_world_bench(
+def run_world_timing(
     task_name: str = "real_robot_table", n_scenes: int = 5, out: Path | None = None
 ) -> dict:
     """Measure and print the world's figures as a Markdown table; optionally save JSON."""
@@ -75,7 +75,7 @@ def run_world_bench(
         t0 = time.perf_counter()
         scene = generate_scene(task, seed, pool)
         scene_s.append(time.perf_counter() - t0)
-        with Camera(scene, rgb=False) as camera:
+        with WristCamera(scene, rgb=False) as camera:
             backend = camera.renderer.backend
             camera.renderer.render_depth(scene.data, WRIST_CAMERA_NAME)  # warm-up
             for _ in range(5):

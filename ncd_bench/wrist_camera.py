@@ -104,7 +104,7 @@ def plan_views(scene: Scene) -> list[np.ndarray]:
     return configs
 
 
-class Camera:
+class WristCamera:
     """The wrist camera of one scene: renders, adds noise, fuses. Close it (or use ``with``).
 
     Args:
@@ -132,7 +132,7 @@ class Camera:
             raise
         self.rgb = rgb
 
-    def __enter__(self) -> Camera:
+    def __enter__(self) -> WristCamera:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -12,14 +12,6 @@ import pytest
 
 import ncd_bench
 from ncd_bench import metrics
-from ncd_bench.bench import (
-    RUN_MANIFEST_FORMAT,
-    build_report,
-    check_regression,
-    run_benchmark,
-    run_environment,
-    run_identity,
-)
 from ncd_bench.cli import main
 from ncd_bench.config import TaskConfig, load_task
 from ncd_bench.exceptions import NcdBenchError
@@ -28,6 +20,14 @@ from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.threads import PLAN_THREADS
 from ncd_bench.provenance import cpu_model
 from ncd_bench.rendering import resolve_render_backend
+from ncd_bench.runner import (
+    RUN_MANIFEST_FORMAT,
+    build_report,
+    check_regression,
+    run_benchmark,
+    run_environment,
+    run_identity,
+)
 
 TIMING_KEYS = {"capture_s", "plan_s", "execute_s", "duration_s", "wall_time"}
 
@@ -256,7 +256,7 @@ def test_resume_refuses_another_executor_section(reference_run: Path, tmp_path: 
 def test_the_bench_executes_with_the_tasks_executor_section(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from ncd_bench import bench, episode
+    from ncd_bench import episode, runner
     from ncd_bench.executor import AttemptResult, GraspOutcome
 
     task = load_task("smoke")
@@ -271,7 +271,7 @@ def test_the_bench_executes_with_the_tasks_executor_section(
         return AttemptResult(GraspOutcome.EMPTY)
 
     monkeypatch.setattr(episode, "execute_grasp", record_config)
-    bench.run_scene(bench.SceneJob(task, "antipodal", 0))
+    runner.run_scene(runner.SceneJob(task, "antipodal", 0))
     assert used == [task.executor]
 
 

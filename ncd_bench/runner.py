@@ -87,7 +87,6 @@ from ncd_bench.executor import (
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.io_utils import atomic_write_text
 from ncd_bench.models.threads import PLAN_THREADS
-from ncd_bench.perception import Camera
 from ncd_bench.policy_api import (
     is_privileged,
     make_policy,
@@ -105,6 +104,7 @@ from ncd_bench.scene import (
     task_object_names,
 )
 from ncd_bench.video import VideoRecorder
+from ncd_bench.wrist_camera import WristCamera
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +149,7 @@ def run_scene(job: SceneJob, on_record: Callable[[Record], None] | None = None) 
     policy = make_policy(job.policy)
     scene = generate_scene(task, seed)
     records: list[Record] = []
-    with Camera(scene, backend=job.backend, rgb=False) as camera:
+    with WristCamera(scene, backend=job.backend, rgb=False) as camera:
         episode = Episode(task, scene, seed, camera, scene_index=job.scene_index)
         while episode.stop_reason is None:
             t0 = time.perf_counter()
@@ -212,7 +212,7 @@ def plan_digest(grasps: GraspBatch) -> str:
 
 def observe_and_plan(
     policy: Any,
-    camera: Camera,
+    camera: WristCamera,
     scene: Scene,
     seed: int,
     attempt: int,
