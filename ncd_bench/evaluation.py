@@ -6,7 +6,9 @@ meshes (:func:`ncd_bench.labels.evaluate_grasps`: force closure at friction mu, 
 whole scene, empty). Precision@k averaged over k = 1..k and mu in {0.2, ..., 1.2} gives AP; also
 AP_0.8 and AP_0.4. ``k`` is the paper's ``N_objects x 5`` and GraspNet's 50, both reported.
 Splits (``seen`` / ``novel``, from the task's ``objects.novel``) rank only the grasps that land on
-objects of that split.
+objects of that split, to a depth scaled to the split's objects in the scene
+(:func:`split_depth`), so that a split's AP is the AP the scene would get if it held only those
+objects (GraspNet's splits are whole scenes of one split; ours mix them).
 """
 
 from __future__ import annotations
@@ -29,16 +31,34 @@ from ncd_bench.wrist_camera import WristCamera
 K_MODES = ("paper", "graspnet")
 
 
+def split_depth(n_split_objects: int, n_objects: int, mode: str) -> int:
+    """Ranking depth for the grasps on ``n_split_objects`` of a scene's ``n_objects``.
+
+    The paper's ``5 x N_objects`` counts the split's objects; GraspNet's fixed 50 is scaled by
+    the split's share of the objects (at least 1). Why: with the whole scene's depth, a split of
+    one object in five was asked for 25 grasps after NMS on that one object, more than NMS
+    leaves on it, so its AP counted grasps that could not exist as misses (novel AP 13-22 for
+    every method, the exact-check baseline included, before this depth).
+    """
+    if not 1 <= n_split_objects <= n_objects:
+        raise ValueError(f"a split has 1..{n_objects} objects of the scene, got {n_split_objects}")
+    if mode == "paper":
+        return metrics.k_for(n_split_objects, "paper")
+    return max(1, round(metrics.k_for(n_objects, mode) * n_split_objects / n_objects))
+
+
 def _scene_ap(
     grasps, geometry, names, task: TaskConfig, cfg: LabelConfig
 ) -> dict[str, dict[str, metrics.APResult]]:
     """``{k_mode: {split: APResult}}`` for one scene's ranked grasps."""
     out: dict[str, dict[str, metrics.APResult]] = {}
-    splits = {task.objects.split_of(n) for n in names}
+    split_of = [task.objects.split_of(n) for n in names]
+    splits = set(split_of)
     for mode in K_MODES:
-        k = metrics.k_for(len(names), mode)
         per_split: dict[str, metrics.APResult] = {}
         for split in ["all", *sorted(splits)] if len(splits) > 1 else sorted(splits):
+            n_split = len(names) if split == "all" else split_of.count(split)
+            k = split_depth(n_split, len(names), mode)
             # NMS over everything, best first (no prediction: nothing to rank, AP 0)
             ranked = metrics.rank_for_ap(grasps, max(len(grasps), 1))
             if len(ranked):

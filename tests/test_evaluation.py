@@ -74,3 +74,39 @@ def test_a_scene_without_predictions_scores_zero() -> None:
     for per_split in out.values():
         for res in per_split.values():
             assert res.ap == 0.0
+
+
+def test_split_depth_counts_the_split_objects() -> None:
+    import pytest
+
+    from ncd_bench.evaluation import split_depth
+
+    assert split_depth(5, 5, "paper") == 25 and split_depth(1, 5, "paper") == 5
+    assert split_depth(5, 5, "graspnet") == 50 and split_depth(1, 5, "graspnet") == 10
+    with pytest.raises(ValueError, match="a split has"):
+        split_depth(0, 5, "paper")
+
+
+def test_a_split_of_one_object_is_not_asked_for_the_whole_scene_depth() -> None:
+    # Five label-good grasps on every object (what 5 x N_objects asks for): each object's AP is
+    # high, so the AP of a split holding one of them must be too. With the whole scene's depth
+    # (15 here) a one-object split counted 10 grasps that were never asked of it as misses.
+    from ncd_bench import metrics
+    from ncd_bench.evaluation import _scene_ap
+    from ncd_bench.label_config import LabelConfig
+
+    task = load_task("smoke")
+    scene = generate_scene(task, 0)
+    names = [o.name for o in scene.objects]
+    task = task.replace(objects=type(task.objects)(set="procedural", count=3, novel=(names[0],)))
+    oracle = make_policy("label-oracle")
+    with WristCamera(scene, rgb=False) as camera:
+        obs = camera.capture(np.random.default_rng(0))
+    grasps = oracle.plan(obs, plan_context(oracle, scene, np.random.default_rng(1)))
+    grasps = metrics.rank_for_ap(grasps, len(grasps))
+    on = evaluate_grasps(grasps, scene.geometry()).object_ids
+    grasps = grasps[np.concatenate([np.flatnonzero(on == i)[:5] for i in range(len(names))])]
+    out = _scene_ap(grasps, scene.geometry(), names, task, LabelConfig())["paper"]
+    assert set(out) == {"all", "seen", "novel"}
+    assert out["all"].k_max == 5 * len(names) and out["novel"].k_max == 5
+    assert out["novel"].ap >= 0.8 and out["seen"].ap >= 0.8, (out["novel"].ap, out["seen"].ap)
