@@ -29,7 +29,8 @@ test-fast: $(STAMP)
 # around each grasp's GSR (an extension); `label-oracle` ranks ground-truth labels (a perfect
 # detector of label-good grasps, no upper bound), `sim-oracle` tries those in a copy of the
 # simulation first (docs/policies.md); `random` is the lower bound.
-BENCH_POLICIES ?= ncd ncd-body ncd-housing ncd-evidence ncd-refine grasp-only grasp-only-housing antipodal label-oracle sim-oracle random
+# Every available policy by default (`ncd-bench policies`: the registry, entry points included).
+BENCH_POLICIES ?= $(shell $(VENV)/bin/ncd-bench policies)
 BENCH_OUT ?= out/real_robot_table
 BENCH_WORKERS ?= 2
 bench: $(STAMP)
