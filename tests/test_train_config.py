@@ -253,6 +253,21 @@ BEFORE: dict[str, dict[str, Any]] = {
         "loss": {"regularizers": {"use_ffc": False, "use_sa": False}},
         "out": "../../../runs/ablation/ncd_sym",
     },
+    "families_ycb/finetune.yaml": {
+        "candidates": [
+            "../../../data/families_ycb/families-mined",
+            "../../../data/families_ycb/ycb-mined",
+        ],
+        "data": ["../../../data/families_ycb/families", "../../../data/families_ycb/ycb"],
+        "epochs": 6,
+        "init": "../../../ncd_bench/models/weights/ncd_procedural.pt",
+        "loss": {"ncd_candidate_fraction": 0.5, "ncd_label_fraction": 0.25},
+        "lr": 0.0003,
+        "model": LIGHT,
+        "out": "../../../runs/families_ycb/finetune",
+        "seed": 3,
+        "val_scenes": 6,
+    },
     "families_ycb/stage1.yaml": {
         "data": ["../../../data/families_ycb/families", "../../../data/families_ycb/ycb"],
         "epochs": 12,
