@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast bench bench-test results figures lint clean train train-families-ycb train-families-ycb-finetune eval-ncd
+.PHONY: ycb setup test test-fast bench bench-test results figures lint clean train train-families-ycb train-families-ycb-finetune eval-ncd
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,9 +43,7 @@ bench: $(STAMP)
 TEST_TABLES ?= real_robot_table real_robot_table_families real_robot_table_ycb
 TEST_POLICIES ?= ncd grasp-only antipodal
 TEST_OUT ?= out/test_split
-bench-test: $(STAMP)
-	@if [ -d "$(YCB_DIR)" ]; then $(VENV)/bin/ncd-bench assets import-ycb $(YCB_DIR); \
-	else $(VENV)/bin/ncd-bench assets fetch-ycb; fi
+bench-test: ycb
 	for t in $(TEST_TABLES); do $(VENV)/bin/ncd-bench bench $$t --split test \
 		$(foreach p,$(TEST_POLICIES),--policy $(p)) --out $(TEST_OUT)/$$t --workers $(BENCH_WORKERS) --resume || exit 1; done
 
@@ -64,14 +62,17 @@ results: $(STAMP)
 # (tasks/train_ycb.yaml), never a procedural table object or a novel object; one training stage
 # (tasks/train/families_ycb/stage1.yaml) -> runs/families_ycb/stage1/model.pt.
 YCB_DIR ?= ../shared/assets/ycb
-FAMILIES_SCENES ?= 280
-YCB_SCENES ?= 40
-FY_DATA ?= data/families_ycb
-train-families-ycb: $(STAMP)
+# The YCB objects: imported from the local folder YCB_DIR (the official google_16k layout), or
+# downloaded from the official archives when it is absent (cached: a second run is quick).
+ycb: $(STAMP)
 	@if [ -d "$(YCB_DIR)" ]; then echo "YCB: importing the local copy $(YCB_DIR)"; \
 		$(VENV)/bin/ncd-bench assets import-ycb $(YCB_DIR); \
 	else echo "YCB: $(YCB_DIR) not found, downloading the official archives"; \
 		$(VENV)/bin/ncd-bench assets fetch-ycb; fi
+FAMILIES_SCENES ?= 280
+YCB_SCENES ?= 40
+FY_DATA ?= data/families_ycb
+train-families-ycb: ycb
 	$(VENV)/bin/ncd-bench datagen train_families --scenes $(FAMILIES_SCENES) --out $(FY_DATA)/families --workers 2
 	$(VENV)/bin/ncd-bench datagen train_ycb --scenes $(YCB_SCENES) --out $(FY_DATA)/ycb --workers 2
 	$(VENV)/bin/ncd-bench train tasks/train/families_ycb/stage1.yaml --resume
@@ -82,11 +83,7 @@ train-families-ycb: $(STAMP)
 # (tasks/train/families_ycb/finetune.yaml) -> runs/families_ycb/finetune/model.pt. Resumable.
 FY_FAMILIES_SCENES ?= 160
 FY_YCB_SCENES ?= 60
-train-families-ycb-finetune: $(STAMP)
-	@if [ -d "$(YCB_DIR)" ]; then echo "YCB: importing the local copy $(YCB_DIR)"; \
-		$(VENV)/bin/ncd-bench assets import-ycb $(YCB_DIR); \
-	else echo "YCB: $(YCB_DIR) not found, downloading the official archives"; \
-		$(VENV)/bin/ncd-bench assets fetch-ycb; fi
+train-families-ycb-finetune: ycb
 	$(VENV)/bin/ncd-bench datagen train_families --scenes $(FY_FAMILIES_SCENES) --out $(FY_DATA)/families --workers 2
 	$(VENV)/bin/ncd-bench datagen train_ycb --scenes $(FY_YCB_SCENES) --out $(FY_DATA)/ycb --workers 2
 	$(VENV)/bin/ncd-bench mine --data $(FY_DATA)/families --out $(FY_DATA)/families-mined --workers 2
