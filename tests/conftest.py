@@ -1,4 +1,4 @@
-"""Shared test set-up: headless GL, a temporary asset cache, and small hand-built worlds."""
+"""Shared test set-up: headless GL, an asset cache, small hand-built worlds, a training corpus."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import mujoco  # noqa: E402
@@ -29,6 +30,44 @@ def light_datagen_config():
         ncd_round=20_000,
         ncd_max_candidates=120_000,
     )
+
+
+def needs_weights(test):
+    """Marks ``test`` to be skipped where the shipped weights are missing (a decorator; the
+    import of torch waits for a test module that uses it)."""
+    from ncd_bench.models.policy import SHIPPED_WEIGHTS
+
+    return pytest.mark.skipif(
+        not SHIPPED_WEIGHTS.is_file(),
+        reason=f"no shipped weights at {SHIPPED_WEIGHTS} (make train)",
+    )(test)
+
+
+#: The objects of the model tests' training corpus (:func:`dataset`).
+MODEL_TEST_OBJECTS = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two light smoke-task training shards of three objects each, made once per test run for
+    the model tests (test_network, test_losses, test_train, test_learned_policy, test_ncd_eval,
+    test_shard_scenes); test_datagen and test_mining make their own."""
+    from ncd_bench.config import load_task
+    from ncd_bench.datagen import generate_dataset
+
+    base = load_task("smoke")
+    task = base.replace(objects=replace(base.objects, names=MODEL_TEST_OBJECTS, count=3))
+    out = tmp_path_factory.mktemp("models-data")
+    generate_dataset(task, 2, out, progress=False, cfg=light_datagen_config())
+    return out
+
+
+@pytest.fixture(scope="module")
+def shard(dataset: Path) -> dict[str, np.ndarray]:
+    """The first shard of :func:`dataset`, loaded."""
+    from ncd_bench.datagen import load_shard
+
+    return load_shard(dataset / "scene_00000.npz")
 
 
 #: The third-party assets beside the repository (present in CI and on developer machines).

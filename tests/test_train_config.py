@@ -378,3 +378,24 @@ def test_a_shipped_training_yaml_loads_to_the_config_it_had_before_its_base(name
     purpose, not by accident)."""
     cfg, _ = load_train_config(TRAIN_CONFIGS / name)
     assert _plain(cfg) == _merged(DEFAULTS, BEFORE[name])
+
+
+# --- every shipped file loads; unknown keys are refused --------------------------------------
+
+
+@pytest.mark.parametrize(
+    "path", sorted(TRAIN_CONFIGS.glob("**/*.yaml")), ids=lambda p: str(p.relative_to(TRAIN_CONFIGS))
+)
+def test_shipped_training_configs_load(path: Path) -> None:
+    cfg, base = load_train_config(path)
+    # Each later stage starts from the one before it (a run's model.pt) or from shipped weights
+    # (the pilots), and a candidate share has its folder.
+    assert cfg.init is None or cfg.init.endswith("model.pt") or (base / cfg.init).is_file()
+    assert (cfg.loss.ncd_candidate_fraction > 0) == (cfg.candidates is not None)
+
+
+def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("data: x\nout: y\nepochs: 2\nlearning_rate: 0.1\n")
+    with pytest.raises(ConfigError, match="learning_rate"):
+        load_train_config(p)

@@ -1,10 +1,8 @@
-"""Tests for ncd_bench.models: backbone, heads, NCD, loss, training, weights, learned policies."""
+"""The network (models/network, backbone, detector, ncd): forward passes, plans, weight files."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import hashlib
 import json
 import math
 from dataclasses import replace
@@ -13,27 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
-from conftest import light_datagen_config
-from scipy.spatial import cKDTree
+from conftest import needs_weights
 
 from ncd_bench.collision import grasp_collides
-from ncd_bench.config import ConfigError, load_task
-from ncd_bench.datagen import (
-    DatagenConfig,
-    generate_dataset,
-    load_shard,
-    shard_collision_points,
-    shard_reference,
-    shard_scene,
-)
+from ncd_bench.config import ConfigError
+from ncd_bench.datagen import DatagenConfig
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch, rotations_torch
-from ncd_bench.gripper import FINGER_LENGTH, FINGER_WIDTH, MAX_WIDTH
+from ncd_bench.gripper import FINGER_WIDTH, MAX_WIDTH
 from ncd_bench.models.backbone import Conv3d, GridSpec, VoxelUNet, sample_field, voxelize
 from ncd_bench.models.detector import DetectorConfig, GraspHeads, farthest_point_sampling
-from ncd_bench.models.evaluate import evaluate_ncd, ncd_eval_markdown
-from ncd_bench.models.losses import LossConfig, _ncd_pairs, scene_loss
 from ncd_bench.models.ncd import gsr_keypoints, positional_encoding
 from ncd_bench.models.network import (
     WEIGHTS_FORMAT,
@@ -45,31 +32,6 @@ from ncd_bench.models.network import (
     save_model,
 )
 from ncd_bench.models.policy import SHIPPED_WEIGHTS
-from ncd_bench.models.targets import SceneTargets, label_quality
-from ncd_bench.models.train import load_train_config, train
-
-NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
-CFG = light_datagen_config()
-SMALL_LOSS = LossConfig(num_points=4096, num_seeds=64, ncd_pairs=512, reg_seeds=16)
-
-needs_weights = pytest.mark.skipif(
-    not SHIPPED_WEIGHTS.is_file(), reason=f"no shipped weights at {SHIPPED_WEIGHTS} (make train)"
-)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    base = load_task("smoke")
-    task = base.replace(objects=replace(base.objects, names=NAMES, count=3))
-    out = tmp_path_factory.mktemp("models-data")
-    generate_dataset(task, 2, out, progress=False, cfg=CFG)
-    return out
-
-
-@pytest.fixture(scope="module")
-def shard(dataset: Path) -> dict[str, np.ndarray]:
-    return load_shard(dataset / "scene_00000.npz")
-
 
 # --- building blocks -------------------------------------------------------------------------
 
@@ -124,290 +86,7 @@ def test_farthest_point_sampling_spreads_out() -> None:
     assert idx.tolist() == [0, 2]
 
 
-def test_label_quality_orders_good_above_bad() -> None:
-    q = label_quality(
-        np.array([0.2, 1.2, 0.4, 0.0]), np.array([0, 0, 1, 0]), np.array([0, 0, 0, 0])
-    )
-    assert q[0] == pytest.approx(1.0) and q[1] > 0 and q[2] == 0 and q[3] == 0
-
-
-def test_physics_trials_replace_the_analytic_quality_where_the_arm_reached() -> None:
-    from ncd_bench.models.targets import trial_corrected_quality
-
-    analytic = label_quality(
-        np.array([0.2, 0.0, 0.6, 0.4]), np.array([0, 0, 0, 0]), np.array([0, 0, 0, 0])
-    )
-    arrays = {
-        "trial_index": np.array([0, 1, 3], np.int32),
-        "trial_reachable": np.array([1, 1, 0], np.uint8),
-        "trial_lifted": np.array([0, 1, 0], np.uint8),
-    }
-    q = trial_corrected_quality(analytic, arrays)
-    # A good label that slipped scores 0, a no-force-closure grasp that lifted scores 1, an
-    # unreachable trial and an untried candidate keep the analytic value.
-    assert q[0] == 0 and q[1] == 1 and q[2] == analytic[2] and q[3] == analytic[3]
-    with pytest.raises(ValueError, match="physics_trials"):
-        trial_corrected_quality(analytic, {})
-
-
-def test_seed_targets_reflect_the_labels(shard: dict[str, np.ndarray]) -> None:
-    cfg = ModelConfig().detector
-    tg = SceneTargets(shard, cfg)
-    good = label_quality(shard["label_mu"], shard["label_collision"], shard["label_empty"]) > 0
-    assert good.any()
-    # a seed at the grasp point of a good label sees that label's view as a labelled view
-    i = int(np.flatnonzero(good)[0])
-    points = shard["label_grasp_points"][i : i + 1].astype(np.float32)
-    st = tg.seeds(points, np.array([0]), np.random.default_rng(0))
-    assert st.view_mask[0, tg.view[i]]
-    assert st.view_target[0, tg.view[i]] >= tg.quality[i] - 1e-6
-    assert st.score_mask.any()
-
-
-# --- loss, training, weights -----------------------------------------------------------------
-
-
-def test_loss_terms_are_finite_and_switchable(shard: dict[str, np.ndarray]) -> None:
-    torch.manual_seed(0)
-    model = NCDGraspNet()
-    tg = SceneTargets(shard, model.cfg.detector)
-    out = scene_loss(model, shard, tg, SMALL_LOSS, np.random.default_rng(0))
-    for key in ("total", "grasp", "collision", "reg", "ffc", "sym", "sa"):
-        assert torch.isfinite(out[key]), key
-    assert float(out["grasp"].detach()) > 0 and float(out["collision"].detach()) > 0
-    off = replace(SMALL_LOSS, use_collision=False, use_regularizers=False)
-    out_off = scene_loss(model, shard, tg, off, np.random.default_rng(0))
-    assert float(out_off["collision"]) == 0 and float(out_off["reg"]) == 0
-    assert out_off["total"].item() == pytest.approx(out_off["grasp"].item())
-
-
-def test_a_tiny_training_run_lowers_the_loss(shard: dict[str, np.ndarray]) -> None:
-    torch.manual_seed(0)
-    model = NCDGraspNet()
-    tg = SceneTargets(shard, model.cfg.detector)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(12):
-        out = scene_loss(model, shard, tg, SMALL_LOSS, np.random.default_rng(0))  # same draws
-        opt.zero_grad()
-        out["total"].backward()
-        opt.step()
-        losses.append(out["total"].item())
-    assert losses[-1] < 0.8 * losses[0], losses
-
-
-def test_train_writes_curves_checkpoints_and_resumes(dataset: Path, tmp_path: Path) -> None:
-    cfg_path = tmp_path / "train.yaml"
-    cfg_path.write_text(
-        yaml.safe_dump(
-            {
-                "data": str(dataset),
-                "out": "run",
-                "epochs": 1,
-                "val_scenes": 1,
-                "loss": {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16},
-            }
-        )
-    )
-    cfg, base = load_train_config(cfg_path)
-    final = train(cfg, base, progress=False)
-    run = tmp_path / "run"
-    for name in ("metrics.csv", "curves.png", "last.pt", "model.pt", "config.json"):
-        assert (run / name).is_file(), name
-    cfg2, _ = load_train_config(cfg_path, epochs=2)
-    train(cfg2, base, resume=True, progress=False)
-    rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert [int(r["epoch"]) for r in rows] == [1, 2]  # resumed at epoch 2, epoch 1 kept
-    model, meta = load_model(final)
-    assert meta["trained_epochs"] == 2 and meta["train_scenes"] == 1
-    # A finished run, resumed again: nothing trains and model.pt keeps its bytes (mining and
-    # benchmark folders key on its hash, so `make train` can be rerun).
-    digest = hashlib.sha256(final.read_bytes()).hexdigest()
-    train(cfg2, base, resume=True, progress=False)
-    assert hashlib.sha256(final.read_bytes()).hexdigest() == digest
-    # A crash after the metrics row but before the checkpoint: the resumed run has one row
-    # per epoch.
-    with (run / "metrics.csv").open("a") as fh:
-        fh.write(",".join(["3"] + [""] * (len(rows[0]) - 1)) + "\n")
-    cfg3, _ = load_train_config(cfg_path, epochs=3)
-    train(cfg3, base, resume=True, progress=False)
-    rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
-    # Another training config is refused, naming what differs; epochs may change.
-    other, _ = load_train_config(cfg_path, epochs=4, lr=0.01)
-    with pytest.raises(NcdBenchError, match="lr"):
-        train(other, base, resume=True, progress=False)
-    # Checkpoints and model.pt are of the weight format, with the complete model config.
-    ckpt = torch.load(run / "last.pt", weights_only=False)
-    assert ckpt["format"] == WEIGHTS_FORMAT and ckpt["config"] == cfg.model.to_dict()
-    blob = torch.load(final, weights_only=True)
-    assert blob["format"] == WEIGHTS_FORMAT and blob["config"] == cfg.model.to_dict()
-    assert set(blob["config"]) == {f.name for f in dataclasses.fields(ModelConfig)}
-    # A checkpoint of another format (0.1.0's had none) is refused, saying what to do.
-    del ckpt["format"]
-    torch.save(ckpt, run / "last.pt")
-    with pytest.raises(NcdBenchError, match=r"last\.pt: checkpoint format None.*without --resume"):
-        train(cfg3, base, resume=True, progress=False)
-    # A fresh run in the folder starts clean: a later resume cannot pick up the old checkpoint.
-    train(cfg, base, progress=False)
-    rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert [int(r["epoch"]) for r in rows] == [1]
-
-
-def test_train_on_several_data_folders_validates_on_each(dataset: Path, tmp_path: Path) -> None:
-    import json
-    import shutil
-
-    second = tmp_path / "second-corpus"
-    shutil.copytree(dataset, second)
-    raw = {
-        "data": [str(dataset), str(second)],
-        "out": "run",
-        "epochs": 1,
-        "val_scenes": 1,
-        "loss": {"num_points": 4096, "num_seeds": 64, "ncd_pairs": 512, "reg_seeds": 16},
-    }
-    cfg_path = tmp_path / "train.yaml"
-    cfg_path.write_text(yaml.safe_dump(raw))
-    cfg, base = load_train_config(cfg_path)
-    assert cfg.data_folders == (str(dataset), str(second))
-    _, meta = load_model(train(cfg, base, progress=False))
-    # Each folder gives its last shard to validation and its first to training.
-    assert meta["train_scenes"] == 2 and meta["val_scenes"] == 2
-    fingerprint = json.loads((dataset / "manifest.json").read_text())["fingerprint"]
-    assert meta["data"]["fingerprint"] == [fingerprint, fingerprint]
-    cfg_path.write_text(yaml.safe_dump({**raw, "candidates": "mined"}))
-    with pytest.raises(ConfigError, match="1 folders for 2 data folders"):
-        load_train_config(cfg_path)
-
-
-def test_ncd_pairs_mix_label_grasps_balanced(shard: dict[str, np.ndarray]) -> None:
-    cfg = replace(SMALL_LOSS, ncd_label_fraction=0.5)
-    grasps, collide = _ncd_pairs(shard, cfg, np.random.default_rng(0))
-    assert grasps.shape == (cfg.ncd_pairs, 9) and collide.shape == (cfg.ncd_pairs,)
-    n_label = cfg.ncd_pairs // 2
-    n_free = min(int((shard["label_collision"] == 0).sum()), n_label // 2)
-    labels = {tuple(g) for g in shard["label_grasps"]}
-    from_labels = np.array([tuple(g) in labels for g in grasps])
-    assert from_labels[:n_label].all()  # the label part comes first: free, then colliding
-    assert (collide[:n_free] == 0).all() and (collide[n_free:n_label] == 1).all()
-    only_ncd, _ = _ncd_pairs(shard, SMALL_LOSS, np.random.default_rng(0))
-    ncd = {tuple(g) for g in shard["ncd_grasps"]}
-    assert all(tuple(g) in ncd for g in only_ncd)  # fraction 0: the shard's NCD pairs only
-    with pytest.raises(ConfigError, match="ncd_label_fraction"):
-        LossConfig(ncd_label_fraction=1.5)
-
-
-def test_a_second_stage_starts_from_its_init_weights(dataset: Path, tmp_path: Path) -> None:
-    torch.manual_seed(3)
-    first = NCDGraspNet()
-    save_model(tmp_path / "stage1.pt", first, {"trained_epochs": 5})
-    cfg_path = tmp_path / "stage2.yaml"
-    cfg_path.write_text(
-        yaml.safe_dump(
-            {
-                "data": str(dataset),
-                "out": "run2",
-                "init": "stage1.pt",
-                "epochs": 1,
-                "lr": 1e-9,  # so the weights barely move: they must start at stage 1's
-                "val_scenes": 1,
-                "loss": {
-                    "num_points": 4096,
-                    "num_seeds": 64,
-                    "ncd_pairs": 512,
-                    "reg_seeds": 16,
-                    "ncd_label_fraction": 0.5,
-                },
-            }
-        )
-    )
-    cfg, base = load_train_config(cfg_path)
-    model, meta = load_model(train(cfg, base, progress=False))
-    assert meta["init"]["path"] == "stage1.pt" and meta["init"]["trained_epochs"] == 5
-    a = first.state_dict()
-    for k, v in model.state_dict().items():
-        if v.dtype.is_floating_point:
-            assert torch.allclose(v, a[k], atol=1e-5), k
-
-
-def test_shard_scene_is_rebuilt_with_the_geometry_of_its_labels(
-    dataset: Path, shard: dict[str, np.ndarray], tmp_path: Path
-) -> None:
-    # The rebuilt scene's complete geometry gives back the shard's exact NCD labels.
-    truth = shard_collision_points(dataset, 0)
-    grasps = GraspBatch.from_array(shard["ncd_grasps"])
-    assert np.array_equal(grasp_collides(truth, grasps), shard["ncd_collision"] == 1)
-    with pytest.raises(NcdBenchError, match="no shard 7"):
-        shard_scene(dataset, 7)
-    with pytest.raises(NcdBenchError, match="manifest.json"):
-        shard_scene(tmp_path, 0)
-
-
-def test_shard_reference_recaptures_the_views_without_noise(
-    dataset: Path, shard: dict[str, np.ndarray]
-) -> None:
-    ref = shard_reference(dataset, 0)
-    assert np.array_equal(ref.collision_points, shard_collision_points(dataset, 0))
-    again = shard_reference(dataset, 0)
-    assert np.array_equal(ref.noise_free_cloud, again.noise_free_cloud)  # deterministic
-    noisy, clean = shard["points"].astype(np.float64), ref.noise_free_cloud
-    assert 0.5 * len(noisy) < len(clean) <= CFG.max_points
-    # Without noise the fused points sit on the scene's surfaces (within the 3 mm voxels),
-    # and closer to them than the noisy cloud of the same views does.
-    tree = cKDTree(ref.collision_points)
-    d_clean, d_noisy = tree.query(clean)[0], tree.query(noisy)[0]
-    assert np.quantile(d_clean, 0.95) < 0.004
-    assert np.mean(d_clean) < np.mean(d_noisy)
-
-
-def test_evaluate_ncd_reports_every_kind_of_grasp(dataset: Path) -> None:
-    torch.manual_seed(0)
-    results = evaluate_ncd(NCDGraspNet().eval(), {"seen": dataset}, max_scenes=1, progress=False)
-    entry = results["seen"]
-    assert entry["scenes"] == 1
-    for det in ("ncd", "exact_on_observed_cloud"):
-        assert entry["candidates"][det]["n"] > 0
-        # "all" is the surface pairs and the near misses together
-        kinds = [entry[k][det] for k in ("all", "surface", "near_miss")]
-        everything, surface, near = kinds
-        assert all(m["n"] > 0 for m in kinds), det
-        assert everything["n"] == surface["n"] + near["n"]
-        assert everything["positives"] == surface["positives"] + near["positives"]
-        weighted = surface["accuracy"] * surface["n"] + near["accuracy"] * near["n"]
-        assert everything["accuracy"] == pytest.approx(weighted / everything["n"])
-    # The exact check on the observed cloud tells the surface pairs apart (0.97 measured) but
-    # not the near misses, which differ below the cloud's resolution (0.54 measured).
-    exact = {
-        k: entry[k]["exact_on_observed_cloud"]["balanced_accuracy"]
-        for k in ("surface", "near_miss")
-    }
-    assert exact["surface"] > 0.9 and exact["near_miss"] < 0.7, exact
-    assert entry["candidates"]["exact_on_noise_free_cloud"]["n"] == entry["candidates"]["ncd"]["n"]
-    assert "exact_on_noise_free_cloud" not in entry["surface"]
-    md = ncd_eval_markdown(results)
-    assert "candidates" in md and "without noise" in md
-
-
-TRAIN_CONFIGS = Path(__file__).parent.parent / "tasks" / "train"
-
-
-@pytest.mark.parametrize(
-    "path", sorted(TRAIN_CONFIGS.glob("**/*.yaml")), ids=lambda p: str(p.relative_to(TRAIN_CONFIGS))
-)
-def test_shipped_training_configs_load(path: Path) -> None:
-    cfg, base = load_train_config(path)
-    # Each later stage starts from the one before it (a run's model.pt) or from shipped weights
-    # (the pilots), and a candidate share has its folder.
-    assert cfg.init is None or cfg.init.endswith("model.pt") or (base / cfg.init).is_file()
-    assert (cfg.loss.ncd_candidate_fraction > 0) == (cfg.candidates is not None)
-
-
-def test_train_config_rejects_unknown_keys(tmp_path: Path) -> None:
-    p = tmp_path / "bad.yaml"
-    p.write_text("data: x\nout: y\nepochs: 2\nlearning_rate: 0.1\n")
-    with pytest.raises(ConfigError, match="learning_rate"):
-        load_train_config(p)
+# --- weight files ----------------------------------------------------------------------------
 
 
 def test_weights_round_trip_and_hash_checks(tmp_path: Path) -> None:
@@ -455,6 +134,9 @@ def test_smaller_heads_round_trip_and_the_shipped_files_store_every_key(tmp_path
         assert set(blob["config"]) == {f.name for f in dataclasses.fields(ModelConfig)}
         assert set(blob["config"]["detector"]) == {f.name for f in dataclasses.fields(cfg.detector)}
         assert config_hash(cfg) == blob["config_hash"]
+
+
+# --- detector heads: cylinder grouping and angle frames --------------------------------------
 
 
 def _grouped_points(sampling: str) -> torch.Tensor:
@@ -566,6 +248,9 @@ def test_folded_angle_frames_match_explicitly_turned_points() -> None:
 def test_unknown_cylinder_sampling_is_rejected() -> None:
     with pytest.raises(ConfigError, match="cylinder_sampling"):
         DetectorConfig(cylinder_sampling="random")
+
+
+# --- weight formats and the upgrade script ---------------------------------------------------
 
 
 def _upgrade_script():
@@ -773,152 +458,7 @@ def test_shipped_evidence_weights_keep_the_ncd_detector(shard: dict[str, np.ndar
     assert sum(w.stat().st_size for w in SHIPPED_WEIGHTS.parent.glob("*.pt")) <= 20 * 2**20
 
 
-@needs_weights
-@pytest.mark.slow
-def test_learned_policies_run_through_the_runner_and_the_env(tmp_path: Path) -> None:
-    import gymnasium as gym
-
-    from ncd_bench.runner import run_benchmark
-
-    out = tmp_path / "bench"
-    run_benchmark("smoke", ["ncd", "grasp-only"], out, progress=False, scenes=1)
-    report = (out / "report.md").read_text()
-    assert "| ncd |" in report and "| grasp-only |" in report
-
-    import ncd_bench.envs  # noqa: F401  (registers NCDGrasp-v0)
-    from ncd_bench.fusion import PointCloud
-    from ncd_bench.observation import Observation
-    from ncd_bench.policies import PlanContext, make_policy
-
-    env = gym.make("NCDGrasp-v0", task="smoke")
-    obs, _ = env.reset(seed=0)
-    mask = obs["mask"] == 1
-    cloud = PointCloud(points=obs["points"][mask], normals=obs["normals"][mask])
-    grasps = make_policy("ncd").plan(
-        Observation(views=(), intrinsics=None, cloud=cloud),
-        PlanContext(rng=np.random.default_rng(0)),
-    )
-    assert len(grasps) > 0
-    obs, reward, terminated, truncated, info = env.step(grasps.to_array()[0].astype(np.float32))
-    assert "outcome" in info
-    env.close()
-
-
-@needs_weights
-def test_the_plan_is_the_same_whatever_torchs_thread_count() -> None:
-    """torch splits its sums by thread, so the same observation planned on 1 and on 2 threads
-    used to differ in the last bits; the learned policy plans on PLAN_THREADS whatever its
-    caller set, and gives the caller's count back."""
-    from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.policies import PlanContext
-    from ncd_bench.scene import generate_scene
-    from ncd_bench.wrist_camera import WristCamera
-
-    task = load_task("smoke")
-    scene = generate_scene(task, task.protocol.scene_seed(0))
-    with WristCamera(scene, rgb=False) as camera:
-        obs = camera.capture(np.random.default_rng(0))
-    policy = LearnedPolicy(name="ncd")
-    previous = torch.get_num_threads()
-    # and it draws nothing from the global generators, which no runner seeds (loading the
-    # weights does: the network's initialisation, which the weights then overwrite)
-    assert policy.model is not None
-    torch_rng, numpy_rng = torch.random.get_rng_state(), np.random.get_state()
-    plans = {}
-    try:
-        for threads in (1, 2):
-            torch.set_num_threads(threads)
-            plans[threads] = policy.plan(obs, PlanContext(rng=np.random.default_rng(1)))
-            assert torch.get_num_threads() == threads
-    finally:
-        torch.set_num_threads(previous)
-    assert len(plans[1]) > 0
-    np.testing.assert_array_equal(plans[1].to_array(), plans[2].to_array())
-    np.testing.assert_array_equal(plans[1].scores, plans[2].scores)
-    assert torch.equal(torch.random.get_rng_state(), torch_rng)
-    assert repr(np.random.get_state()) == repr(numpy_rng)
-
-
-@needs_weights
-def test_learned_policy_does_not_repeat_a_failed_grasp(shard: dict[str, np.ndarray]) -> None:
-    from types import SimpleNamespace
-
-    from ncd_bench.fusion import PointCloud
-    from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.policies import PlanContext
-
-    # the policy reads only the observation's fused cloud
-    obs = SimpleNamespace(cloud=PointCloud(shard["points"], shard["normals"]))
-    policy = LearnedPolicy(name="ncd")
-    first = policy.plan(obs, PlanContext(rng=np.random.default_rng(0)))
-    again = policy.plan(obs, PlanContext(rng=np.random.default_rng(0), failed=first[:1]))
-    assert len(again) < len(first)
-    assert not again.near(first[:1]).any()  # the failed grasp and its neighbours are gone
-    # nothing else left: the full ranking rather than no grasp
-    blocked = policy.plan(obs, PlanContext(rng=np.random.default_rng(0), failed=first))
-    assert len(blocked) == len(first)
-
-
-@needs_weights
-def test_housing_check_drops_grasps_with_points_in_the_palm_housing(
-    shard: dict[str, np.ndarray],
-) -> None:
-    from types import SimpleNamespace
-
-    from ncd_bench.collision import housing_collisions
-    from ncd_bench.fusion import PointCloud
-    from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.policies import PlanContext
-
-    def plan(policy: LearnedPolicy, points: np.ndarray, normals: np.ndarray) -> GraspBatch:
-        obs = SimpleNamespace(cloud=PointCloud(points, normals))
-        return policy.plan(obs, PlanContext(rng=np.random.default_rng(0)))
-
-    ncd = LearnedPolicy(name="ncd")
-    best = plan(ncd, shard["points"], shard["normals"])[:1]
-    # A neighbour beside the finger plane: a slab of points in the best grasp's housing
-    # (4-8 cm behind its palm face, 2-3 cm off the plane), outside the paper's 2 cm GSR.
-    grid = np.stack(np.meshgrid(*[np.linspace(0, 1, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    local = np.column_stack(
-        [
-            best.depths[0] - FINGER_LENGTH - 0.04 - 0.04 * grid[:, 0],
-            -0.03 + 0.06 * grid[:, 1],
-            0.02 + 0.01 * grid[:, 2],
-        ]
-    )
-    wall = local @ best.rotations()[0].T + best.centers[0]
-    points = np.concatenate([shard["points"], wall])
-    normals = np.concatenate([shard["normals"], np.tile([0.0, 0.0, 1.0], (len(wall), 1))])
-    plain = plan(ncd, points, normals)
-    kept = plan(LearnedPolicy(name="ncd-housing", housing_check=True), points, normals)
-    blocked = housing_collisions(points, plain) > 0
-    assert blocked.any() and not blocked.all()  # the scene tests both branches
-    assert np.array_equal(kept.to_array(), plain[~blocked].to_array())  # same order, minus those
-
-
-@needs_weights
-def test_learned_policy_proposes_nothing_below_its_score_threshold(
-    shard: dict[str, np.ndarray],
-) -> None:
-    from types import SimpleNamespace
-
-    from ncd_bench.fusion import PointCloud
-    from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.policies import PlanContext
-
-    obs = SimpleNamespace(cloud=PointCloud(shard["points"], shard["normals"]))
-    every = LearnedPolicy(name="ncd", min_score=0.0).plan(
-        obs, PlanContext(rng=np.random.default_rng(0))
-    )
-    kept = LearnedPolicy(name="ncd").plan(obs, PlanContext(rng=np.random.default_rng(0)))
-    assert len(kept) and (kept.scores >= 0.05).all()
-    np.testing.assert_array_equal(kept.to_array(), every[every.scores >= 0.05].to_array())
-    top = LearnedPolicy(name="ncd", min_score=1.0).plan(
-        obs, PlanContext(rng=np.random.default_rng(0))
-    )
-    assert len(top) == int((every.scores >= 1.0).sum())
-    with pytest.raises(NcdBenchError, match="min_score"):
-        LearnedPolicy(name="ncd", min_score=float("nan"))
+# --- inference, loading errors, the body NCD -------------------------------------------------
 
 
 def test_bf16_decoder_agrees_with_float32_or_says_it_falls_back(
@@ -945,33 +485,6 @@ def test_bf16_decoder_agrees_with_float32_or_says_it_falls_back(
             same = model.ncd(fields, g)
     assert torch.equal(same, ref)
     assert "float32" in caplog.text
-
-
-def test_policy_names_with_weights(tmp_path: Path) -> None:
-    from ncd_bench.models.policy import LearnedPolicy
-    from ncd_bench.policies import available_policies, make_policy
-
-    assert {"ncd", "grasp-only", "ncd-refine"} <= set(available_policies())
-    path = tmp_path / "m.pt"
-    save_model(path, NCDGraspNet())
-    p = make_policy(f"grasp-only@{path}")
-    assert isinstance(p, LearnedPolicy) and not p.use_ncd and p.weights == path
-    assert not p.housing_check
-    h = make_policy(f"ncd-housing@{path}")
-    assert isinstance(h, LearnedPolicy) and h.use_ncd and h.housing_check
-    from ncd_bench.models.policy import SHIPPED_BODY_WEIGHTS
-
-    b = make_policy("ncd-body")
-    assert isinstance(b, LearnedPolicy) and b.use_ncd and b.weights == SHIPPED_BODY_WEIGHTS
-    assert not b.housing_check
-    from ncd_bench.models.policy import SHIPPED_EVIDENCE_WEIGHTS
-
-    e = make_policy("ncd-evidence")
-    assert isinstance(e, LearnedPolicy) and e.use_ncd and e.weights == SHIPPED_EVIDENCE_WEIGHTS
-    r = make_policy(f"ncd-refine@{path}")  # keeps its refinement steps
-    assert isinstance(r, LearnedPolicy) and r.inference.refine_steps > 0 and r.weights == path
-    with pytest.raises(NcdBenchError, match="no weights file"):
-        make_policy(f"ncd@{tmp_path / 'missing.pt'}")
 
 
 def test_weights_that_do_not_fit_the_network_are_one_clear_error(tmp_path: Path) -> None:
@@ -1004,18 +517,6 @@ def test_untrained_model_still_plans_and_refine_raises_f(shard: dict[str, np.nda
     )
     top = np.argsort(-(r.s_grasp * r.f))[:8]
     assert np.all(r2.f[top] >= r.f[top] - 1e-3)
-
-
-def test_loss_skips_points_without_a_normal(shard: dict[str, np.ndarray]) -> None:
-    arrays = dict(shard)
-    arrays["normals"] = shard["normals"].copy()
-    arrays["normals"][::50] = 0.0  # degenerate normals, as a fused cloud can have
-    model = NCDGraspNet()
-    cfg = replace(SMALL_LOSS, num_points=len(arrays["points"]))
-    out = scene_loss(
-        model, arrays, SceneTargets(arrays, model.cfg.detector), cfg, np.random.default_rng(0)
-    )
-    assert torch.isfinite(out["total"])
 
 
 def test_body_keypoints_add_points_inside_the_palm_housing() -> None:
@@ -1104,7 +605,7 @@ def test_body_ncd_flags_a_neighbour_in_the_palm_housing_that_the_gsr_misses() ->
         assert f_of(gsr, cloud, normals) > 0.5, gap
 
 
-# --- NCD with observed-cloud evidence (ncd-evidence) ----------------------------------------
+# --- NCD with observed-cloud evidence (ncd-evidence) -----------------------------------------
 
 
 def _box_cloud(n: int = 4000) -> np.ndarray:
@@ -1188,35 +689,3 @@ def test_evidence_ncd_starts_as_its_paper_ncd_and_needs_the_cloud() -> None:
     assert len(picked) == 1000 and len(np.unique(picked, axis=0)) == len(picked)
     with pytest.raises(ConfigError, match="ncd_region: gsr"):
         ModelConfig(ncd_evidence=(0.0,), ncd_region="body")
-
-
-def test_train_only_ncd_keeps_the_detector_and_trains_the_evidence(
-    dataset: Path, tmp_path: Path
-) -> None:
-    torch.manual_seed(5)
-    first = NCDGraspNet()
-    save_model(tmp_path / "stage.pt", first, {"trained_epochs": 1})
-    cfg = {
-        "data": str(dataset),
-        "out": "run",
-        "init": "stage.pt",
-        "train_only_ncd": True,
-        "epochs": 2,
-        "lr": 1e-3,
-        "val_scenes": 1,
-        "model": {"ncd_evidence": [-0.002, 0.0]},
-        "loss": {"use_grasp": False, "use_regularizers": False, "ncd_pairs": 512},
-    }
-    (tmp_path / "ncd_only.yaml").write_text(yaml.safe_dump(cfg))
-    train_cfg, base = load_train_config(tmp_path / "ncd_only.yaml")
-    model, _ = load_model(train(train_cfg, base, progress=False))
-    before, after = first.state_dict(), model.state_dict()
-    for k, v in after.items():
-        if k.startswith(("backbone.", "heads.")):
-            assert torch.equal(v, before[k]), k  # frozen: bit-identical
-    w = after["ncd.mlp.0.weight"]
-    assert w[:, -4:].abs().sum() > 0  # the evidence's columns learned something
-    assert not torch.equal(w[:, :-4], before["ncd.mlp.0.weight"])
-    (tmp_path / "bad.yaml").write_text(yaml.safe_dump({**cfg, "loss": {"use_grasp": True}}))
-    with pytest.raises(ConfigError, match="train_only_ncd"):
-        load_train_config(tmp_path / "bad.yaml")
