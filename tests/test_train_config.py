@@ -259,7 +259,7 @@ BEFORE: dict[str, dict[str, Any]] = {
             "../../../data/families_ycb/ycb-mined",
         ],
         "data": ["../../../data/families_ycb/families", "../../../data/families_ycb/ycb"],
-        "epochs": 6,
+        "epochs": 2,
         "init": "../../../ncd_bench/models/weights/ncd_procedural.pt",
         "loss": {"ncd_candidate_fraction": 0.5, "ncd_label_fraction": 0.25},
         "lr": 0.0003,

@@ -15,4 +15,4 @@ init: ../../../ncd_bench/models/weights/ncd_procedural.pt
 out: ../../../runs/families_ycb/finetune
 val_scenes: 6
 seed: 3
-epochs: 6
+epochs: 2
