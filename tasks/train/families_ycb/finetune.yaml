@@ -5,6 +5,7 @@
 # the complete scenes), a quarter from the label grasps. Why: the one-stage recipe from scratch
 # (stage1.yaml) stayed below the shipped weights after 12 epochs, and its NCD passed twice the
 # colliding grasps; this one keeps what the shipped chain learned and adds the new shapes.
+# Tried once for 2 epochs (docs/generalization.md, "Second candidate"): not shipped.
 # Data: data/families_ycb/{families,ycb} (make train-families-ycb's datagen); never a novel
 # YCB object nor a held-out family instance. The rest is stage 3's (base); paths are relative
 # to this file.
