@@ -51,7 +51,7 @@ MODEL_TEST_OBJECTS = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "mar
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two light smoke-task training shards of three objects each, made once per test run for
     the model tests (test_network, test_losses, test_train, test_learned_policy, test_ncd_eval,
-    test_shard_scenes); test_datagen and test_mining make their own."""
+    test_shard_scenes) and test_mining (which only reads it); test_datagen makes its own."""
     from ncd_bench.config import load_task
     from ncd_bench.datagen import generate_dataset
 

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import light_datagen_config
 
 from ncd_bench.collision import grasp_collides, housing_collisions
-from ncd_bench.config import ConfigError, load_task
-from ncd_bench.datagen import generate_dataset, load_shard, shard_collision_points
+from ncd_bench.config import ConfigError
+from ncd_bench.datagen import load_shard, shard_collision_points
 from ncd_bench.exceptions import NcdBenchError
 from ncd_bench.grasp import GraspBatch
 from ncd_bench.models.evaluate import CLEAR_MARGINS, binary_metrics, evaluate_ncd
@@ -26,18 +25,8 @@ from ncd_bench.models.network import ModelConfig, NCDGraspNet, load_model, save_
 from ncd_bench.models.policy import SHIPPED_WEIGHTS
 from ncd_bench.models.train import TrainConfig, load_train_config, train
 
-NAMES = ("box_gelatin", "box_small", "can_tuna", "foam_brick", "marker")
 MINING = MiningConfig(draws=1, views_per_seed=1, bins_per_view=2, housing=True)
 BODY_STAGE_CONFIG = Path(__file__).parents[1] / "tasks" / "train" / "ncd_body.yaml"
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    base = load_task("smoke")
-    task = base.replace(objects=replace(base.objects, names=NAMES, count=3))
-    out = tmp_path_factory.mktemp("mining-data")
-    generate_dataset(task, 2, out, progress=False, cfg=light_datagen_config())
-    return out
 
 
 @pytest.fixture(scope="module")
