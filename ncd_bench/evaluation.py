@@ -51,23 +51,21 @@ def _scene_ap(
     grasps, geometry, names, task: TaskConfig, cfg: LabelConfig
 ) -> dict[str, dict[str, metrics.APResult]]:
     """``{k_mode: {split: APResult}}`` for one scene's ranked grasps."""
-    out: dict[str, dict[str, metrics.APResult]] = {}
     split_of = [task.objects.split_of(n) for n in names]
-    splits = set(split_of)
+    splits = ["all", *sorted(set(split_of))] if len(set(split_of)) > 1 else sorted(set(split_of))
+    # NMS over everything, best first, and the labels of the kept grasps: once per scene, the
+    # same for every split and depth (no prediction: nothing to rank, AP 0)
+    ranked = metrics.rank_for_ap(grasps, max(len(grasps), 1))
+    ev = evaluate_grasps(ranked, geometry, cfg) if len(ranked) else None
+    out: dict[str, dict[str, metrics.APResult]] = {}
     for mode in K_MODES:
         per_split: dict[str, metrics.APResult] = {}
-        for split in ["all", *sorted(splits)] if len(splits) > 1 else sorted(splits):
+        for split in splits:
             n_split = len(names) if split == "all" else split_of.count(split)
             k = split_depth(n_split, len(names), mode)
-            # NMS over everything, best first (no prediction: nothing to rank, AP 0)
-            ranked = metrics.rank_for_ap(grasps, max(len(grasps), 1))
-            if len(ranked):
-                ev = evaluate_grasps(ranked, geometry, cfg)
+            if ev is not None:
                 on_split = np.array(
-                    [
-                        split == "all" or (i >= 0 and task.objects.split_of(names[i]) == split)
-                        for i in ev.object_ids
-                    ],
+                    [split == "all" or (i >= 0 and split_of[i] == split) for i in ev.object_ids],
                     dtype=bool,
                 )
                 keep = np.flatnonzero(on_split)[:k]
